@@ -1,0 +1,22 @@
+"""PilotNet and the tools to explain it: the network, VisualBackProp, the shift test, drive logs."""
+
+from pilotnet.checkpoint import load_model, save_checkpoint
+from pilotnet.errors import CheckpointError, PilotNetError, RecordingError
+from pilotnet.model import PilotNet, PilotNetConfig, count_parameters
+from pilotnet.preprocess import Roi, to_network_input
+from pilotnet.visualbackprop import VisualBackPropResult, visual_backprop
+
+__all__ = [
+    "CheckpointError",
+    "PilotNet",
+    "PilotNetConfig",
+    "PilotNetError",
+    "RecordingError",
+    "Roi",
+    "VisualBackPropResult",
+    "count_parameters",
+    "load_model",
+    "save_checkpoint",
+    "to_network_input",
+    "visual_backprop",
+]
