@@ -97,14 +97,18 @@ def load_checkpoint(path: str | os.PathLike | None = None) -> Checkpoint:
     if blob.get("architecture") != "PilotNet":
         raise CheckpointError(f"{path}: architecture is {blob.get('architecture')!r}, not PilotNet")
     if blob.get("version", 0) > VERSION:
-        raise CheckpointError(f"{path}: checkpoint version {blob['version']} is newer than {VERSION}")
+        raise CheckpointError(
+            f"{path}: checkpoint version {blob['version']} is newer than {VERSION}"
+        )
     try:
         config = PilotNetConfig.from_dict(blob["model_args"])
         model = PilotNet(config)
         model.load_state_dict(blob["state_dict"])
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         first = str(e).strip().splitlines()[0][:160]
-        raise CheckpointError(f"{path}: weights do not fit the PilotNet architecture ({first})") from None
+        raise CheckpointError(
+            f"{path}: weights do not fit the PilotNet architecture ({first})"
+        ) from None
     model.eval()
     roi = Roi(**blob.get("preprocess", {}).get("roi", {}))
     return Checkpoint(model, roi, blob.get("provenance", {}), path, blob.get("extra", {}))

@@ -51,11 +51,15 @@ class Roi:
         return x0, y0, x1, y1
 
     @classmethod
-    def from_pixels(cls, x: int, y: int, w: int, h: int, frame_width: int, frame_height: int) -> Roi:
+    def from_pixels(
+        cls, x: int, y: int, w: int, h: int, frame_width: int, frame_height: int
+    ) -> Roi:
         return cls(x / frame_width, y / frame_height, w / frame_width, h / frame_height)
 
     @classmethod
-    def parse(cls, text: str, frame_width: int | None = None, frame_height: int | None = None) -> Roi:
+    def parse(
+        cls, text: str, frame_width: int | None = None, frame_height: int | None = None
+    ) -> Roi:
         """'l,t,w,h' as fractions (all <= 1) or as pixels (needs the frame size)."""
         try:
             vals = [float(v) for v in text.split(",")]

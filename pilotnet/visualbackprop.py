@@ -109,7 +109,9 @@ def visual_backprop(model: nn.Module, images: torch.Tensor) -> VisualBackPropRes
         for h in hooks:
             h.remove()
     if len(averaged) != len(pairs):
-        raise RuntimeError(f"expected {len(pairs)} feature maps, the forward pass gave {len(averaged)}")
+        raise RuntimeError(
+            f"expected {len(pairs)} feature maps, the forward pass gave {len(averaged)}"
+        )
 
     levels = [_Level(c.kernel_size, c.stride, c.padding) for c, _ in pairs]  # type: ignore[arg-type]
     n = len(averaged)
