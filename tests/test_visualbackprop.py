@@ -125,7 +125,7 @@ def test_output_paddings_for_pilotnet_match_the_anchor_notes():
     pads = []
     for j, (k, s) in enumerate(convs):
         n, target = sizes[j + 1], sizes[j]
-        pads.append(tuple(t - ((m - 1) * s + k) for m, t in zip(n, target)))
+        pads.append(tuple(t - ((m - 1) * s + k) for m, t in zip(n, target, strict=True)))
     assert pads == [(1, 1), (0, 1), (1, 0), (0, 0), (0, 0)]
 
 
