@@ -4,18 +4,25 @@ from pilotnet.checkpoint import load_model, save_checkpoint
 from pilotnet.errors import CheckpointError, PilotNetError, RecordingError
 from pilotnet.model import PilotNet, PilotNetConfig, count_parameters
 from pilotnet.preprocess import Roi, to_network_input
+from pilotnet.recording_writer import RecordingWriter
+from pilotnet.recordings import CorruptFrameError, Frame, Recording, open_recording
 from pilotnet.visualbackprop import VisualBackPropResult, visual_backprop
 
 __all__ = [
     "CheckpointError",
+    "CorruptFrameError",
+    "Frame",
     "PilotNet",
     "PilotNetConfig",
     "PilotNetError",
+    "Recording",
     "RecordingError",
+    "RecordingWriter",
     "Roi",
     "VisualBackPropResult",
     "count_parameters",
     "load_model",
+    "open_recording",
     "save_checkpoint",
     "to_network_input",
     "visual_backprop",
