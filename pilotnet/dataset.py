@@ -1,0 +1,160 @@
+"""Training samples: frames picked at 10 fps, curves over-sampled, augmented views, split by recording.
+
+A `SampleSet` holds network inputs already preprocessed (uint8 YUV planes, 40 KB a sample) with
+their labels, sampling weights and the group (recording or segment) each came from, so training
+never decodes a video and the validation split can never share a drive with training.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from pilotnet.preprocess import INPUT_HEIGHT, INPUT_WIDTH
+
+TRAIN_FPS = 10.0  # the paper samples its 30 fps video at 10 fps: neighbours are near duplicates
+
+
+@dataclass
+class SampleSet:
+    """N preprocessed samples: inputs uint8 (N, 3, 66, 200) YUV, labels 1/m, weights, groups."""
+
+    inputs: torch.Tensor  # (N, 3, 66, 200) uint8 YUV planes
+    labels: torch.Tensor  # (N,) float32 inverse turning radius, 1/m
+    weights: torch.Tensor  # (N,) float32 sampling weight (curve over-sampling), mean 1
+    groups: np.ndarray  # (N,) int: which recording/segment; the validation split is by group
+    group_names: list[str] = field(default_factory=list)  # name of each group id
+
+    def __post_init__(self) -> None:
+        n = len(self.labels)
+        if (
+            self.inputs.shape[1:] != (3, INPUT_HEIGHT, INPUT_WIDTH)
+            or self.inputs.dtype != torch.uint8
+        ):
+            raise ValueError(
+                f"inputs must be uint8 (N, 3, 66, 200), got {self.inputs.dtype} {tuple(self.inputs.shape)}"
+            )
+        if not (len(self.inputs) == len(self.weights) == len(self.groups) == n):
+            raise ValueError("inputs, labels, weights and groups must have the same length")
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    def subset(self, index: np.ndarray) -> SampleSet:
+        idx = torch.as_tensor(np.asarray(index, np.int64))
+        return SampleSet(
+            self.inputs[idx],
+            self.labels[idx],
+            self.weights[idx],
+            self.groups[np.asarray(index, np.int64)],
+            list(self.group_names),
+        )
+
+    def nbytes(self) -> int:
+        return self.inputs.numel() + 12 * len(self)
+
+    @staticmethod
+    def empty() -> SampleSet:
+        return SampleSet(
+            torch.zeros((0, 3, INPUT_HEIGHT, INPUT_WIDTH), dtype=torch.uint8),
+            torch.zeros(0),
+            torch.zeros(0),
+            np.zeros(0, np.int64),
+        )
+
+
+def concat(sets: Sequence[SampleSet]) -> SampleSet:
+    """One SampleSet from several; group ids are renumbered so each set's groups stay distinct."""
+    sets = [s for s in sets if len(s)]
+    if not sets:
+        return SampleSet.empty()
+    names: list[str] = []
+    groups = []
+    for s in sets:
+        offset = len(names)
+        n_groups = max(len(s.group_names), int(s.groups.max()) + 1 if len(s) else 0)
+        names += s.group_names + [f"group{offset + i}" for i in range(len(s.group_names), n_groups)]
+        groups.append(s.groups + offset)
+    return SampleSet(
+        torch.cat([s.inputs for s in sets]),
+        torch.cat([s.labels for s in sets]),
+        torch.cat([s.weights for s in sets]),
+        np.concatenate(groups),
+        names,
+    )
+
+
+def sample_at_fps(timestamps_ns: Sequence[int] | np.ndarray, fps: float = TRAIN_FPS) -> np.ndarray:
+    """Indices of the frames nearest to a regular fps grid (all frames when the log is slower)."""
+    t = np.asarray(timestamps_ns, np.int64)
+    if len(t) == 0:
+        return np.zeros(0, np.int64)
+    if np.any(np.diff(t) < 0):
+        raise ValueError("timestamps must be non-decreasing")
+    step = 1e9 / fps
+    grid = t[0] + np.arange(int((t[-1] - t[0]) // step) + 1) * step  # (K,) target times
+    right = (
+        np.clip(np.searchsorted(t, grid), 1, len(t) - 1)
+        if len(t) > 1
+        else np.zeros(len(grid), np.int64)
+    )
+    left = right - 1 if len(t) > 1 else right
+    nearest = np.where(np.abs(t[left] - grid) <= np.abs(t[right] - grid), left, right)
+    return np.unique(nearest)
+
+
+def curve_weights(
+    steering: Sequence[float] | np.ndarray, bins: int = 10, max_ratio: float = 8.0
+) -> np.ndarray:
+    """Sampling weights that over-sample curves: rare |1/r| bins get up to max_ratio times more weight.
+
+    The |steering| range is cut into `bins` equal bins; a sample's weight is 1 / (its bin's count),
+    clipped to at most max_ratio times the weight of the fullest bin (so a handful of extreme frames
+    is not repeated thousands of times), then scaled to mean 1.
+    """
+    s = np.abs(np.asarray(steering, np.float64))
+    if len(s) == 0:
+        return np.zeros(0, np.float32)
+    top = s.max()
+    if top == 0:
+        return np.ones(len(s), np.float32)
+    which = np.minimum((s / top * bins).astype(np.int64), bins - 1)  # (N,) bin of each sample
+    counts = np.bincount(which, minlength=bins).astype(np.float64)
+    w = 1.0 / counts[which]
+    w = np.minimum(w, w.min() * max_ratio)
+    return (w / w.mean()).astype(np.float32)
+
+
+def split_groups(
+    group_names: Sequence[str], val_fraction: float = 0.2, seed: int = 0
+) -> tuple[list[int], list[int]]:
+    """(train, validation) group ids: whole recordings go to one side, at least one on each side."""
+    n = len(group_names)
+    if n < 2:
+        raise ValueError(
+            f"a validation split by recording needs >= 2 recordings or segments, got {n}"
+        )
+    order = np.random.default_rng(seed).permutation(n)
+    n_val = int(np.clip(round(val_fraction * n), 1, n - 1))
+    return sorted(order[n_val:].tolist()), sorted(order[:n_val].tolist())
+
+
+def split_by_group(
+    samples: SampleSet, val_fraction: float = 0.2, seed: int = 0
+) -> tuple[SampleSet, SampleSet]:
+    """Split samples into (train, validation) so that no group (recording) is on both sides."""
+    names = samples.group_names or [f"group{i}" for i in range(int(samples.groups.max()) + 1)]
+    train_ids, val_ids = split_groups(names, val_fraction, seed)
+    in_val = np.isin(samples.groups, val_ids)
+    return samples.subset(np.flatnonzero(~in_val)), samples.subset(np.flatnonzero(in_val))
+
+
+def segment_ids(timestamps_ns: Iterable[int], segment_s: float) -> np.ndarray:
+    """Cut one long log into consecutive segments of segment_s seconds (for a split of a single log)."""
+    t = np.asarray(list(timestamps_ns), np.int64)
+    if len(t) == 0:
+        return np.zeros(0, np.int64)
+    return ((t - t[0]) // int(segment_s * 1e9)).astype(np.int64)
