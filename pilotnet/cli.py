@@ -12,6 +12,7 @@ from pilotnet.errors import PilotNetError
 # `func` to a function taking the parsed arguments. Listed in the order `--help` shows them.
 COMMAND_MODULES = [
     "pilotnet.commands.saliency",
+    "pilotnet.commands.serve",
 ]
 
 

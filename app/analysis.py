@@ -1,0 +1,77 @@
+"""What the explorer computes for one camera frame: prediction, saliency mask, VisualBackProp levels.
+
+One `Analyzer` per browser tab owns its own copy of the model: VisualBackProp registers forward
+hooks on the model's ReLUs, so two tabs sharing one module would see each other's feature maps.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pilotnet.preprocess import Roi, crop_resize, mask_to_frame, to_network_input
+from pilotnet.visualbackprop import VisualBackPropResult, visual_backprop
+
+DEFAULT_METHOD = "visualbackprop"
+
+
+def saliency_methods() -> tuple[str, ...]:
+    """The selectable saliency methods, VisualBackProp first."""
+    try:
+        from pilotnet.saliency import METHODS
+    except ImportError:  # the comparison methods land in pilotnet/saliency.py
+        return (DEFAULT_METHOD,)
+    return tuple(METHODS)
+
+
+@dataclass
+class FrameAnalysis:
+    """The network's view of one frame (all arrays numpy, masks in [0, 1])."""
+
+    frame: np.ndarray  # uint8 (H, W, 3) RGB camera frame
+    roi: Roi
+    roi_rgb: np.ndarray  # uint8 (66, 200, 3) what the network sees, still RGB
+    x: torch.Tensor  # float (1, 3, 66, 200) YUV network input
+    prediction: float  # 1/m
+    method: str
+    mask: np.ndarray  # float (66, 200) saliency of `method`
+    mask_frame: np.ndarray  # float (H, W) the mask mapped back onto the camera frame
+    vbp: VisualBackPropResult  # levels for the Figure 3 panel (always VisualBackProp)
+
+
+class Analyzer:
+    """Runs the model and a saliency method on frames; not shared between threads."""
+
+    def __init__(self, model: torch.nn.Module):
+        self.model = copy.deepcopy(model).eval()
+        self.roi: Roi = getattr(model, "roi", Roi())
+
+    def predict(self, x: torch.Tensor) -> np.ndarray:
+        """(B, 3, 66, 200) network input -> (B,) steering in 1/m."""
+        with torch.no_grad():
+            return self.model(x)[:, 0].numpy().astype(np.float64)
+
+    def analyse(self, frame: np.ndarray, roi: Roi, method: str = DEFAULT_METHOD) -> FrameAnalysis:
+        x = to_network_input(frame, roi)  # (1, 3, 66, 200)
+        vbp = visual_backprop(self.model, x)
+        if method == DEFAULT_METHOD:
+            mask = vbp.mask[0, 0].numpy()  # (66, 200)
+        else:
+            from pilotnet.saliency import compute_saliency
+
+            mask = compute_saliency(self.model, x, method).mask[0, 0].detach().numpy()
+        h, w = frame.shape[:2]
+        return FrameAnalysis(
+            frame=frame,
+            roi=roi,
+            roi_rgb=crop_resize(frame, roi),
+            x=x,
+            prediction=float(vbp.output[0, 0]),
+            method=method,
+            mask=mask.astype(np.float32),
+            mask_frame=mask_to_frame(mask, roi, w, h),
+            vbp=vbp,
+        )

@@ -1,0 +1,46 @@
+"""The GUI's own static files (styles, icons, help text), embedded in the page as data URLs.
+
+viser serves its client from the wheel and has no hook for a folder of our own, so everything the
+GUI shows beyond viser's widgets travels inside the messages: CSS in a <style> element, images as
+`data:` URLs, the help as markdown.
+"""
+
+from __future__ import annotations
+
+import base64
+import mimetypes
+from functools import lru_cache
+from pathlib import Path
+
+STATIC = Path(__file__).resolve().parents[1] / "static"
+
+
+def static_path(name: str) -> Path:
+    return STATIC / name
+
+
+@lru_cache(maxsize=32)
+def read_text(name: str) -> str:
+    return static_path(name).read_text(encoding="utf-8")
+
+
+@lru_cache(maxsize=32)
+def data_url(name: str) -> str:
+    """`data:<mime>;base64,...` for a file in static/."""
+    mime = mimetypes.guess_type(name)[0] or "application/octet-stream"
+    payload = base64.b64encode(static_path(name).read_bytes()).decode("ascii")
+    return f"data:{mime};base64,{payload}"
+
+
+def style_html() -> str:
+    """The stylesheet as an HTML snippet for `gui.add_html`."""
+    return f"<style>{read_text('style.css')}</style>"
+
+
+def help_html() -> str:
+    """The help text (markdown in static/help.md) wrapped in the styled container."""
+    return read_text("help.md")
+
+
+def logo_url() -> str:
+    return data_url("logo.svg")

@@ -1,0 +1,164 @@
+"""Small OpenCV drawing helpers for the monitor: text, panels, colour maps and a line plot.
+
+Everything here is numpy in, numpy out (uint8 RGB), fast enough to run at video rate; matplotlib
+is kept for the report figures, where quality matters more than 30 frames per second.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+FONT = cv2.FONT_HERSHEY_SIMPLEX
+BACKGROUND = (24, 26, 30)  # dark grey like the in-car monitor's bezel
+TEXT = (235, 235, 235)
+DIM = (140, 140, 150)
+ROI_GREEN = (0, 255, 0)  # pure green, as in the paper's monitor (and survives JPEG)
+PREDICTED = (255, 170, 0)  # orange: the network
+DRIVER = (80, 170, 255)  # blue: the human driver
+CLASS1 = (40, 110, 255)  # the paper's Figure 8: blue Class 1, red Class 2, yellow whole image
+CLASS2 = (230, 40, 40)
+WHOLE = (240, 200, 0)
+
+
+def canvas(height: int, width: int, color: tuple[int, int, int] = BACKGROUND) -> np.ndarray:
+    """A uint8 (H, W, 3) image filled with one colour."""
+    out = np.empty((height, width, 3), np.uint8)
+    out[:] = color
+    return out
+
+
+def text(
+    img: np.ndarray,
+    s: str,
+    org: tuple[int, int],
+    scale: float = 0.55,
+    color: tuple[int, int, int] = TEXT,
+    thickness: int = 1,
+) -> None:
+    """Anti-aliased text with its baseline-left corner at `org`, drawn in place."""
+    cv2.putText(img, s, org, FONT, scale, color, thickness, cv2.LINE_AA)
+
+
+def text_width(s: str, scale: float = 0.55, thickness: int = 1) -> int:
+    return cv2.getTextSize(s, FONT, scale, thickness)[0][0]
+
+
+def resize_to_width(img: np.ndarray, width: int, nearest: bool = False) -> np.ndarray:
+    """Scale an image to `width` pixels keeping its aspect ratio."""
+    h = max(1, int(round(img.shape[0] * width / img.shape[1])))
+    interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+    return cv2.resize(img, (width, h), interpolation=interp)
+
+
+def resize(img: np.ndarray, width: int, height: int, nearest: bool = False) -> np.ndarray:
+    interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+    return cv2.resize(img, (width, height), interpolation=interp)
+
+
+def gray_map(values: np.ndarray) -> np.ndarray:
+    """float (h, w) -> uint8 (h, w, 3) grey image, min-max scaled per map (as the paper shows)."""
+    v = values.astype(np.float32)
+    lo, hi = float(v.min()), float(v.max())
+    g = np.zeros_like(v) if hi <= lo else (v - lo) / (hi - lo)
+    g8 = (g * 255).astype(np.uint8)
+    return np.repeat(g8[..., None], 3, axis=2)
+
+
+def overlay_mask(rgb: np.ndarray, mask: np.ndarray, strength: float = 0.85) -> np.ndarray:
+    """Salient objects as in the paper's monitor: a dimmed camera image with the mask lit in green.
+
+    rgb uint8 (H, W, 3), mask float (H, W) in [0, 1].
+    """
+    m = np.clip(mask.astype(np.float32), 0.0, 1.0)[..., None]  # (H, W, 1)
+    base = rgb.astype(np.float32) * 0.55
+    lit = np.array(
+        [40.0, 255.0, 120.0], np.float32
+    )  # a green-cyan, distinct from the ROI's pure green
+    out = base * (1 - strength * m) + lit * strength * m
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def stack_rows(rows: Sequence[np.ndarray], width: int, gap: int = 0) -> np.ndarray:
+    """Stack images of equal width vertically with `gap` background pixels between them."""
+    parts: list[np.ndarray] = []
+    for i, r in enumerate(rows):
+        if r.shape[1] != width:
+            raise ValueError(f"row {i} is {r.shape[1]} px wide, expected {width}")
+        if i and gap:
+            parts.append(canvas(gap, width))
+        parts.append(r)
+    return np.concatenate(parts, axis=0)
+
+
+def line_plot(
+    size: tuple[int, int],
+    x: np.ndarray,
+    curves: Sequence[tuple[np.ndarray, tuple[int, int, int], str]],
+    markers: Sequence[float | None] | None = None,
+    title: str = "",
+    xlabel: str = "",
+    ylabel: str = "",
+) -> np.ndarray:
+    """A small line plot (width, height) with axes, ticks, a legend and a marker per curve.
+
+    Each curve is (y values over `x`, colour, legend label); NaN values leave gaps. `markers[i]`
+    puts a dot on curve i at that x (interpolated) with a thin vertical line.
+    """
+    w, h = size
+    img = canvas(h, w, (250, 250, 250))
+    left, right, top, bottom = 64, 12, 26, 36
+    pw, ph = w - left - right, h - top - bottom
+    x = np.asarray(x, np.float64)
+    ys = [np.asarray(c[0], np.float64) for c in curves]
+    finite = np.concatenate([y[np.isfinite(y)] for y in ys]) if ys else np.zeros(0)
+    y_lo, y_hi = (float(finite.min()), float(finite.max())) if finite.size else (-1.0, 1.0)
+    if y_hi - y_lo < 1e-6:
+        y_lo, y_hi = y_lo - 1e-3, y_hi + 1e-3
+    pad = 0.08 * (y_hi - y_lo)
+    y_lo, y_hi = y_lo - pad, y_hi + pad
+    x_lo, x_hi = float(x.min()), float(x.max())
+    if x_hi <= x_lo:
+        x_lo, x_hi = x_lo - 1, x_hi + 1
+
+    def px(xv: float) -> int:
+        return int(round(left + (xv - x_lo) / (x_hi - x_lo) * pw))
+
+    def py(yv: float) -> int:
+        return int(round(top + (y_hi - yv) / (y_hi - y_lo) * ph))
+
+    axis = (60, 60, 60)
+    grid = (222, 222, 222)
+    for t in np.linspace(y_lo + pad, y_hi - pad, 5):
+        cv2.line(img, (left, py(t)), (left + pw, py(t)), grid, 1)
+        text(img, f"{t:+.4f}", (4, py(t) + 4), 0.38, axis)
+    for t in np.linspace(x_lo, x_hi, 9):
+        cv2.line(img, (px(t), top), (px(t), top + ph), grid, 1)
+        label = f"{t:.0f}"
+        text(img, label, (px(t) - text_width(label, 0.38) // 2, top + ph + 14), 0.38, axis)
+    cv2.rectangle(img, (left, top), (left + pw, top + ph), axis, 1)
+    marks = list(markers) if markers is not None else [None] * len(curves)
+    for y, (_, color, _label), mx in zip(ys, curves, marks, strict=True):
+        pts = [(px(a), py(b)) for a, b in zip(x, y, strict=True) if np.isfinite(b)]
+        if len(pts) > 1:
+            cv2.polylines(img, [np.array(pts, np.int32)], False, color, 2, cv2.LINE_AA)
+        if mx is not None and np.isfinite(y).any():
+            mx = float(np.clip(mx, x_lo, x_hi))
+            cv2.line(img, (px(mx), top), (px(mx), top + ph), color, 1, cv2.LINE_AA)
+            ym = float(np.interp(mx, x[np.isfinite(y)], y[np.isfinite(y)]))
+            cv2.circle(img, (px(mx), py(ym)), 6, color, -1, cv2.LINE_AA)
+            cv2.circle(img, (px(mx), py(ym)), 6, (0, 0, 0), 1, cv2.LINE_AA)
+    lx = left + 8
+    for _, color, label in curves:
+        cv2.line(img, (lx, top + 12), (lx + 18, top + 12), color, 3)
+        text(img, label, (lx + 22, top + 16), 0.42, (30, 30, 30))
+        lx += 34 + text_width(label, 0.42)
+    if title:
+        text(img, title, (left, 18), 0.5, (20, 20, 20))
+    if xlabel:
+        text(img, xlabel, (left + pw - text_width(xlabel, 0.42), h - 6), 0.42, axis)
+    if ylabel:
+        text(img, ylabel, (4, 18), 0.42, axis)
+    return img

@@ -1,0 +1,291 @@
+"""The PilotNet monitor as a few combined images: camera + readouts + salient objects, layers, shift.
+
+viser shows a GUI image at its natural pixel size and ten separate images update far slower than
+one, so each panel is composed here into one uint8 RGB image at display size (default 960 px wide).
+Pure numpy/OpenCV: no viser, no torch beyond reading tensors.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from app import draw
+from app.analysis import FrameAnalysis
+from app.geometry import RIGHT_IS_POSITIVE, GroundCamera, arc_points
+from pilotnet.preprocess import mask_to_frame
+
+WIDTH = 960
+ROI_LINE_PX = 3  # drawn at display size; >= 2 px so the pure green survives JPEG
+METHOD_LABELS = {
+    "visualbackprop": "VisualBackProp",
+    "gradient": "Gradient",
+    "gradcam": "Grad-CAM",
+    "integrated_gradients": "Integrated gradients",
+}
+LAYER_NAMES = ["conv1", "conv2", "conv3", "conv4", "conv5"]
+
+
+@dataclass
+class FrameInfo:
+    """What the readout strip says about where we are."""
+
+    recording: str = ""
+    index: int = 0
+    count: int = 1
+    time_s: float = 0.0
+    driver: float | None = None  # the log's steering, 1/m
+    camera_assumed: bool = True
+
+
+def _roi_box(roi, w: int, h: int, scale: float) -> tuple[int, int, int, int]:
+    x0, y0, x1, y1 = roi.pixels(w, h)
+    return (
+        int(round(x0 * scale)),
+        int(round(y0 * scale)),
+        int(round(x1 * scale)) - 1,
+        int(round(y1 * scale)) - 1,
+    )
+
+
+def draw_path(
+    img: np.ndarray, camera: GroundCamera, curvature: float, scale: float, color, thickness=3
+) -> None:
+    """The path driven at `curvature`, projected onto the road in the (scaled) camera image."""
+    uv = camera.project(arc_points(curvature)) * scale
+    pts = uv[np.isfinite(uv).all(1)]
+    h, w = img.shape[:2]
+    pts = pts[(pts[:, 1] >= 0) & (pts[:, 1] < h) & (pts[:, 0] > -w) & (pts[:, 0] < 2 * w)]
+    if len(pts) > 1:
+        cv2.polylines(img, [pts.astype(np.int32)], False, color, thickness, cv2.LINE_AA)
+
+
+def camera_view(
+    a: FrameAnalysis, camera: GroundCamera, driver: float | None, width: int = WIDTH
+) -> np.ndarray:
+    """The camera frame at display width with the green ROI rectangle and the two paths."""
+    h, w = a.frame.shape[:2]
+    scale = width / w
+    img = draw.resize_to_width(a.frame, width).copy()
+    if driver is not None:
+        draw_path(img, camera, driver, scale, draw.DRIVER)
+    draw_path(img, camera, a.prediction, scale, draw.PREDICTED)
+    x0, y0, x1, y1 = _roi_box(a.roi, w, h, scale)
+    cv2.rectangle(
+        img, (x0, y0), (x1, y1), draw.ROI_GREEN, ROI_LINE_PX
+    )  # no anti-aliasing: pure green
+    return img
+
+
+def steering_text(k: float) -> str:
+    """'0.0123 1/m (r 81 m right)': the value and what it means on the road."""
+    if abs(k) < 1e-6:
+        return f"{k:+.4f} 1/m (straight)"
+    right = (k > 0) == RIGHT_IS_POSITIVE
+    return f"{k:+.4f} 1/m (r {1 / abs(k):.0f} m {'right' if right else 'left'})"
+
+
+def readout_strip(
+    prediction: float, info: FrameInfo, width: int = WIDTH, full_scale=0.05
+) -> np.ndarray:
+    """Numbers and a centre-zero bar for the predicted and the driver's steering."""
+    strip = draw.canvas(74, width)
+    draw.text(strip, f"predicted {steering_text(prediction)}", (10, 22), 0.58, draw.PREDICTED)
+    if info.driver is not None:
+        draw.text(strip, f"driver    {steering_text(info.driver)}", (10, 46), 0.58, draw.DRIVER)
+    else:
+        draw.text(strip, "driver    (no steering in this log)", (10, 46), 0.58, draw.DIM)
+    t = f"{info.recording}  frame {info.index + 1}/{info.count}  t = {info.time_s:.2f} s"
+    draw.text(strip, t, (10, 68), 0.45, draw.DIM)
+    # Bar: the centre is straight ahead, each side full scale at |1/r| = full_scale (r = 20 m).
+    bx0, bx1, by = width - 380, width - 20, 30
+    cx = (bx0 + bx1) // 2
+    cv2.rectangle(strip, (bx0, by - 10), (bx1, by + 10), (70, 72, 80), -1)
+    cv2.line(strip, (cx, by - 16), (cx, by + 16), draw.TEXT, 1)
+    for value, color, dy in ((prediction, draw.PREDICTED, -5), (info.driver, draw.DRIVER, 5)):
+        if value is None:
+            continue
+        sign = 1 if RIGHT_IS_POSITIVE else -1
+        frac = float(np.clip(sign * value / full_scale, -1, 1))
+        x = int(round(cx + frac * (bx1 - cx)))
+        cv2.rectangle(strip, (min(cx, x), by + dy - 4), (max(cx, x), by + dy + 4), color, -1)
+    draw.text(strip, "left", (bx0, by + 30), 0.42, draw.DIM)
+    draw.text(strip, "right", (bx1 - draw.text_width("right", 0.42), by + 30), 0.42, draw.DIM)
+    draw.text(strip, f"|1/r| {full_scale:g}", (cx - 30, by + 30), 0.42, draw.DIM)
+    if info.camera_assumed:
+        note = "path: assumed camera"
+        draw.text(strip, note, (bx0 - 20 - draw.text_width(note, 0.42), 68), 0.42, draw.DIM)
+    return strip
+
+
+def salient_row(a: FrameAnalysis, width: int = WIDTH, gap: int = 8) -> np.ndarray:
+    """The ROI with the mask overlaid (left) beside the mask mapped back onto the whole frame."""
+    h, w = a.frame.shape[:2]
+    # Same height for both: rh * (200/66) + rh * (w/h) + gap = width.
+    rh = int((width - gap) / (200 / 66 + w / h))
+    rw = width - gap - int(round(rh * w / h))
+    roi_img = draw.overlay_mask(draw.resize(a.roi_rgb, rw, rh), draw.resize(a.mask, rw, rh))
+    fw = width - gap - rw
+    # Map the mask onto the frame at display size: the same result as mask_frame, 10x cheaper.
+    full_img = draw.overlay_mask(draw.resize(a.frame, fw, rh), mask_to_frame(a.mask, a.roi, fw, rh))
+    row = np.concatenate([roi_img, draw.canvas(rh, gap), full_img], axis=1)
+    return row
+
+
+def label_bar(s: str, width: int = WIDTH, right: str = "") -> np.ndarray:
+    bar = draw.canvas(24, width)
+    draw.text(bar, s, (10, 17), 0.5, draw.TEXT)
+    if right:
+        draw.text(bar, right, (width - 10 - draw.text_width(right, 0.45), 17), 0.45, draw.DIM)
+    return bar
+
+
+def compose_monitor(
+    a: FrameAnalysis, camera: GroundCamera, info: FrameInfo, width: int = WIDTH
+) -> np.ndarray:
+    """The in-car monitor (paper Fig. 5 and 6): camera with ROI and paths, readouts, salient objects."""
+    method = METHOD_LABELS.get(a.method, a.method)
+    rows = [
+        camera_view(a, camera, info.driver, width),
+        readout_strip(a.prediction, info, width),
+        label_bar(f"Salient objects ({method})", width, "ROI (network input) | mask on the frame"),
+        salient_row(a, width),
+    ]
+    return draw.stack_rows(rows, width)
+
+
+def placeholder(reason: str, size: tuple[int, int] = (WIDTH, 540)) -> np.ndarray:
+    """A grey frame saying why there is no picture (corrupt frame, empty log)."""
+    w, h = size
+    img = draw.canvas(h, w, (60, 60, 66))
+    cv2.line(img, (0, 0), (w - 1, h - 1), (90, 90, 96), 2)
+    cv2.line(img, (0, h - 1), (w - 1, 0), (90, 90, 96), 2)
+    lines = [reason[i : i + 80] for i in range(0, len(reason), 80)] or [""]
+    for i, line in enumerate(lines[:6]):
+        draw.text(img, line, (20, h // 2 - 20 + 26 * i), 0.6, (255, 220, 120))
+    return img
+
+
+def compose_layers(a: FrameAnalysis, step: int, width: int = WIDTH) -> np.ndarray:
+    """Figure 3 in one image: each level's averaged map (left) beside its intermediate mask (right).
+
+    `step` walks the build-up from the top layer to the input: step 0 shows only conv5's averaged
+    map; step k has the intermediate masks of conv5 down to conv(5-k+1) computed; step 5 adds the
+    final mask at input size. Levels not yet reached are dimmed.
+    """
+    n = len(a.vbp.averaged)
+    step = int(np.clip(step, 0, n))
+    gap = 8
+    cw = (width - gap) // 2
+    rows = [label_bar("Averaged feature maps", cw).astype(np.uint8)]
+    rows = [
+        np.concatenate(
+            [
+                label_bar("Averaged feature map", cw),
+                draw.canvas(24, gap),
+                label_bar("Intermediate mask", cw),
+            ],
+            axis=1,
+        )
+    ]
+    for level in range(n - 1, -1, -1):  # top (conv5) first, as the build-up runs
+        avg = a.vbp.averaged[level][0, 0].numpy()
+        inter = a.vbp.intermediate[level][0, 0].numpy()
+        hh = max(18, int(round(cw * avg.shape[0] / avg.shape[1])))
+        left = draw.resize(draw.gray_map(avg), cw, hh, nearest=True)
+        reached = (n - 1 - level) < step or (level == n - 1)
+        done = (n - 1 - level) < step
+        right = (
+            draw.resize(draw.gray_map(inter), cw, hh, nearest=True) if done else draw.canvas(hh, cw)
+        )
+        if not reached:
+            left = (left * 0.35).astype(np.uint8)
+        name = LAYER_NAMES[level] if level < len(LAYER_NAMES) else f"conv{level + 1}"
+        tag = f"{name} {avg.shape[0]}x{avg.shape[1]}"
+        draw.text(left, tag, (6, min(hh - 4, 16)), 0.45, (255, 80, 80))
+        rows.append(draw.canvas(4, width))
+        rows.append(np.concatenate([left, draw.canvas(hh, gap), right], axis=1))
+    final_h = int(round(cw * 66 / 200))
+    if step >= n:
+        mask_img = draw.resize(draw.gray_map(a.vbp.mask[0, 0].numpy()), cw, final_h)
+        over = draw.resize(draw.overlay_mask(a.roi_rgb, a.vbp.mask[0, 0].numpy()), cw, final_h)
+    else:
+        mask_img = draw.canvas(final_h, cw)
+        over = draw.resize((a.roi_rgb * 0.35).astype(np.uint8), cw, final_h)
+    rows.append(draw.canvas(4, width))
+    rows.append(
+        np.concatenate(
+            [
+                label_bar("Input (ROI)", cw),
+                draw.canvas(24, gap),
+                label_bar("Final mask 66x200", cw),
+            ],
+            axis=1,
+        )
+    )
+    rows.append(np.concatenate([over, draw.canvas(final_h, gap), mask_img], axis=1))
+    out = np.concatenate([r if r.shape[1] == width else _pad_width(r, width) for r in rows], axis=0)
+    return out
+
+
+def _pad_width(img: np.ndarray, width: int) -> np.ndarray:
+    if img.shape[1] >= width:
+        return img[:, :width]
+    return np.concatenate([img, draw.canvas(img.shape[0], width - img.shape[1])], axis=1)
+
+
+def compose_shift(
+    test_image: np.ndarray,
+    class1_outline: np.ndarray | None,
+    steering: float,
+    shifts: Sequence[float] | None,
+    curves: dict[str, np.ndarray] | None,
+    current: dict[str, float],
+    caption: str,
+    width: int = WIDTH,
+    pending_text: str = "computing the steering-vs-shift curves ...",
+) -> np.ndarray:
+    """The shift test (paper Fig. 7 bottom and Fig. 8): shifted test image with the Class 1 outline,
+    the steering at the current shift, and steering against shift with a marker.
+
+    test_image uint8 (66, 200, 3) RGB network-size image; class1_outline bool (66, 200) or None;
+    curves maps "class1", "class2", "whole" to steering arrays over `shifts`; `current` gives each
+    curve's current shift, where its marker goes. `pending` text replaces the plot when not ready.
+    """
+    ih = int(round(width * 66 / 200))
+    img = draw.resize(test_image, width, ih)
+    if class1_outline is not None and class1_outline.any():
+        m = draw.resize(class1_outline.astype(np.uint8) * 255, width, ih, nearest=True)
+        contours, _ = cv2.findContours(
+            (m > 127).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
+        )
+        cv2.drawContours(img, contours, -1, draw.CLASS1, 3, cv2.LINE_AA)
+    strip = draw.canvas(34, width)
+    draw.text(
+        strip, f"steering at this shift: {steering_text(steering)}", (10, 23), 0.6, draw.PREDICTED
+    )
+    draw.text(strip, caption, (width - 10 - draw.text_width(caption, 0.45), 23), 0.45, draw.DIM)
+    rows = [label_bar("Test image (Class 1 outlined in blue)", width), img, strip]
+    if shifts is not None and curves:
+        plot = draw.line_plot(
+            (width, 300),
+            np.asarray(shifts, np.float64),
+            [
+                (curves["class1"], draw.CLASS1, "Class 1 (salient) shifted"),
+                (curves["class2"], draw.CLASS2, "Class 2 (rest) shifted"),
+                (curves["whole"], draw.WHOLE, "whole image shifted"),
+            ],
+            markers=[current.get("class1"), current.get("class2"), current.get("whole")],
+            title="PilotNet steering output vs pixel shift (Figure 8)",
+            xlabel="shift (camera-frame pixels)",
+            ylabel="1/m",
+        )
+        rows.append(plot)
+    else:
+        pending = draw.canvas(300, width, (250, 250, 250))
+        draw.text(pending, pending_text, (20, 150), 0.6, (60, 60, 60))
+        rows.append(pending)
+    return draw.stack_rows(rows, width)

@@ -1,0 +1,129 @@
+"""The 3D view: the road from above, the camera frustum, both paths, and where the network looks.
+
+The camera frame with its saliency overlay is warped onto the ground plane through the camera
+calibration (a bird's-eye view under the flat-ground assumption), so the salient regions appear
+where they lie on the road. World frame = vehicle frame: x forward, y left, z up, metres.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import cv2
+import numpy as np
+import viser
+import viser.transforms as vtf
+
+from app import draw
+from app.geometry import GroundCamera, arc_points
+
+# The patch of road shown from above: metres ahead and to each side, and its resolution.
+AHEAD_M = (3.0, 43.0)
+SIDE_M = 12.0
+PX_PER_M = 8
+
+
+@lru_cache(maxsize=8)
+def _bev_maps(camera: GroundCamera) -> tuple[np.ndarray, np.ndarray]:
+    """cv2.remap maps from bird's-eye pixels to camera pixels (rows: far to near, cols: left to right)."""
+    rows = int((AHEAD_M[1] - AHEAD_M[0]) * PX_PER_M)
+    cols = int(2 * SIDE_M * PX_PER_M)
+    r, c = np.mgrid[0:rows, 0:cols].astype(np.float64)
+    x = AHEAD_M[1] - (r + 0.5) / PX_PER_M  # top row is the far end
+    y = SIDE_M - (c + 0.5) / PX_PER_M  # left column is +y (left of the car)
+    uv = camera.project(np.stack([x.ravel(), y.ravel()], axis=1)).reshape(rows, cols, 2)
+    uv = np.nan_to_num(uv, nan=-1.0)
+    return uv[..., 0].astype(np.float32), uv[..., 1].astype(np.float32)
+
+
+def birds_eye(image: np.ndarray, camera: GroundCamera) -> np.ndarray:
+    """uint8 (H, W, 3) camera image -> uint8 (rows, cols, 3) view of the ground from above."""
+    mx, my = _bev_maps(camera)
+    return cv2.remap(
+        image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(40, 40, 44)
+    )
+
+
+def _quat(matrix: np.ndarray) -> np.ndarray:
+    return vtf.SO3.from_matrix(matrix).wxyz
+
+
+def camera_orientation(camera: GroundCamera) -> np.ndarray:
+    """wxyz of the camera in the vehicle frame (viser frustums: +z forward, +x right, +y down)."""
+    c, s = math.cos(camera.pitch_rad), math.sin(camera.pitch_rad)
+    right = [0.0, -1.0, 0.0]
+    down = [-s, 0.0, -c]
+    forward = [c, 0.0, -s]
+    return _quat(np.array([right, down, forward]).T)
+
+
+class RoadScene:
+    """One tab's 3D scene; `update` replaces the ground image and the paths."""
+
+    def __init__(self, client: viser.ClientHandle):
+        self.client = client
+        sc = client.scene
+        sc.set_up_direction("+z")
+        sc.add_grid(
+            "/grid",
+            width=2 * SIDE_M,
+            height=AHEAD_M[1],
+            position=(AHEAD_M[1] / 2, 0, -0.02),
+            cell_size=1.0,
+            section_size=5.0,
+            plane="xy",
+        )
+        sc.add_box("/car", color=(60, 60, 70), dimensions=(4.5, 1.8, 1.4), position=(-1.6, 0, 0.7))
+        self._frustum: viser.CameraFrustumHandle | None = None
+        self._camera: GroundCamera | None = None
+        client.camera.position = (-12.0, 0.0, 30.0)
+        client.camera.look_at = (20.0, 0.0, 0.0)
+        client.camera.up_direction = (0.0, 0.0, 1.0)
+
+    def update(
+        self, camera: GroundCamera, overlay: np.ndarray, predicted: float, driver: float | None
+    ) -> None:
+        """Ground image from the camera frame with its saliency overlay, the frustum and the paths."""
+        sc = self.client.scene
+        bev = birds_eye(overlay, camera)
+        rows, cols = bev.shape[:2]
+        length, width = rows / PX_PER_M, cols / PX_PER_M
+        # Image plane: local +x (image right) = world -y, local +y (image up) = world +x.
+        wxyz = _quat(np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]))
+        with self.client.atomic():
+            sc.add_image(
+                "/ground/saliency",
+                bev,
+                render_width=width,
+                render_height=length,
+                format="jpeg",
+                jpeg_quality=80,
+                wxyz=wxyz,
+                position=(AHEAD_M[0] + length / 2, 0.0, 0.0),
+            )
+            if camera != self._camera:
+                vfov = 2 * math.atan(camera.height / 2 / camera.fy)
+                self._frustum = sc.add_camera_frustum(
+                    "/camera",
+                    fov=vfov,
+                    aspect=camera.width / camera.height,
+                    scale=1.2,
+                    color=draw.ROI_GREEN,
+                    wxyz=camera_orientation(camera),
+                    position=(0.0, 0.0, camera.height_m),
+                )
+                self._camera = camera
+            self._path("/path/predicted", predicted, draw.PREDICTED)
+            if driver is not None:
+                self._path("/path/driver", driver, draw.DRIVER)
+            else:
+                try:
+                    sc.remove_by_name("/path/driver")
+                except Exception:
+                    pass
+
+    def _path(self, name: str, curvature: float, color) -> None:
+        pts = arc_points(curvature, length_m=AHEAD_M[1], n=40, start_m=0.0)
+        xyz = np.concatenate([pts, np.full((len(pts), 1), 0.05)], axis=1)
+        self.client.scene.add_spline_catmull_rom(name, xyz, color=color, thickness=0.25)

@@ -1,0 +1,150 @@
+"""The shift-test panel's computations: the test image at the sliders' shifts, and the curves.
+
+The curves (three classes x 21 shifts through the model, with inpainting) take a second or more
+on a CPU, so a `CurveWorker` per tab computes them in the background for the latest request only;
+the render worker keeps answering the sliders meanwhile and draws the curves when they arrive.
+"""
+
+from __future__ import annotations
+
+import copy
+import threading
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+
+from pilotnet.preprocess import Roi, crop_resize, to_network_input
+from pilotnet.shift import (
+    DEFAULT_SHIFTS,
+    ShiftTestResult,
+    salient_classes,
+    shift_region,
+    shift_test,
+    translate,
+)
+
+
+@dataclass(frozen=True)
+class CurveRequest:
+    """What the curves depend on (hashable, so it doubles as the cache key)."""
+
+    key: tuple  # identifies the frame, ROI and method
+    threshold: float | None  # None: the library's default (a fixed share of the ROI)
+    dilation_px: int
+
+
+def class1_of(
+    mask_frame: np.ndarray, roi: Roi, threshold: float | None, dilation_px: int
+) -> np.ndarray:
+    """bool (H, W) Class 1 of a frame for a threshold (None: the library default) and dilation."""
+    h, w = mask_frame.shape
+    return salient_classes(mask_frame, roi.pixels(w, h), threshold, dilation_px=dilation_px).class1
+
+
+def test_image(
+    frame: np.ndarray,
+    class1: np.ndarray,
+    roi: Roi,
+    class1_shift: int,
+    class2_shift: int,
+    whole_shift: int,
+    fill: str = "inpaint",
+) -> tuple[np.ndarray, np.ndarray]:
+    """The frame with Class 1 moved, then Class 2 moved, then everything moved (frame pixels, x).
+
+    Returns the network-size RGB test image (66, 200, 3) and Class 1's outline where it ends up,
+    as a bool (66, 200) mask. Only a window around the ROI is shifted: nothing else reaches the
+    network.
+    """
+    h, w = frame.shape[:2]
+    x0, y0, x1, y1 = roi.pixels(w, h)
+    m = max(abs(class1_shift), abs(class2_shift)) + abs(whole_shift) + 4
+    wx0, wx1 = max(0, x0 - m), min(w, x1 + m)
+    sub = frame[y0:y1, wx0:wx1]
+    c1 = class1[y0:y1, wx0:wx1]
+    box = (x0 - wx0, 0, x1 - wx0, y1 - y0)
+    img = sub
+    if class1_shift:
+        img = shift_region(img, c1, class1_shift, "x", fill, True, box)
+        c1 = translate(c1, class1_shift, "x")[0]
+    if class2_shift:
+        img = shift_region(img, ~c1, class2_shift, "x", fill, False, box)
+    if whole_shift:
+        img = shift_region(img, np.ones_like(c1), whole_shift, "x", fill, True, box)
+        c1 = translate(c1, whole_shift, "x")[0]
+    full = Roi(0, 0, 1, 1)
+    crop = np.ascontiguousarray(img[:, box[0] : box[2]])
+    outline = np.ascontiguousarray(c1[:, box[0] : box[2]]).astype(np.uint8)
+    return crop_resize(crop, full), cv2.resize(
+        outline, (200, 66), interpolation=cv2.INTER_NEAREST
+    ) > 0
+
+
+def predict_roi(model: torch.nn.Module, roi_rgb: np.ndarray) -> float:
+    with torch.no_grad():
+        return float(model(to_network_input(roi_rgb, Roi(0, 0, 1, 1)))[0, 0])
+
+
+class CurveWorker:
+    """Computes `shift_test` for the latest request in a background thread (own model copy)."""
+
+    def __init__(self, model: torch.nn.Module, on_done: Callable[[], None]):
+        self.model = copy.deepcopy(model).eval()
+        self._on_done = on_done
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._closed = False
+        self._pending: tuple[CurveRequest, np.ndarray, Roi, str] | None = None
+        self._results: dict[CurveRequest, ShiftTestResult | str] = {}
+        self._thread = threading.Thread(target=self._run, name="shift-curves", daemon=True)
+        self._thread.start()
+
+    def get(self, req: CurveRequest) -> ShiftTestResult | str | None:
+        """The result (or an error message) for `req`, or None while it is being computed."""
+        with self._lock:
+            return self._results.get(req)
+
+    def request(self, req: CurveRequest, frame: np.ndarray, roi: Roi, method: str) -> None:
+        with self._lock:
+            if req in self._results or (self._pending and self._pending[0] == req):
+                return
+            self._pending = (req, frame, roi, method)
+        self._wake.set()
+
+    def close(self) -> None:
+        self._closed = True
+        self._wake.set()
+
+    def _run(self) -> None:
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            if self._closed:
+                return
+            with self._lock:
+                job, self._pending = self._pending, None
+            if job is None:
+                continue
+            req, frame, roi, method = job
+            try:
+                res: ShiftTestResult | str = shift_test(
+                    self.model,
+                    frame,
+                    roi,
+                    shifts=DEFAULT_SHIFTS,
+                    threshold=req.threshold,
+                    dilation_px=req.dilation_px,
+                    method=method,
+                )
+            except Exception as e:  # shown in the panel instead of the plot
+                traceback.print_exc()
+                res = f"shift test failed: {type(e).__name__}: {e}"
+            with self._lock:
+                if len(self._results) > 32:  # a small cache: recent frames only
+                    self._results.clear()
+                self._results[req] = res
+            self._on_done()

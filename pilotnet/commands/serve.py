@@ -1,0 +1,102 @@
+"""`pilotnet serve`: the browser explorer (viser) over a model and a folder of drive logs."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import torch
+
+from pilotnet.checkpoint import load_model
+from pilotnet.model import PilotNet
+from pilotnet.preprocess import Roi
+
+BUNDLED_RECORDINGS = Path(__file__).resolve().parents[2] / "recordings"
+UNTRAINED = "untrained"
+UNTRAINED_SEED = 0
+
+
+def untrained_model(seed: int = UNTRAINED_SEED) -> PilotNet:
+    """PilotNet with seeded random weights and the default ROI: for trying the GUI without a model."""
+    torch.manual_seed(seed)
+    model = PilotNet().eval()
+    model.roi = Roi()  # type: ignore[attr-defined]
+    model.provenance = {"data": f"none: untrained, torch.manual_seed({seed})"}  # type: ignore[attr-defined]
+    return model
+
+
+def resolve_model(spec: str | None) -> tuple[torch.nn.Module, str]:
+    """The model for `--model` (None: the shipped one) and a label saying what it is."""
+    if spec == UNTRAINED:
+        return untrained_model(), f"untrained (random weights, seed {UNTRAINED_SEED})"
+    model = load_model(spec)  # CheckpointError with the file and the fix when missing or foreign
+    label = str(spec) if spec else "shipped model (pilotnet/weights/pilotnet.pt)"
+    return model, label
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "serve",
+        help="open the explorer in the browser: the PilotNet monitor over drive logs",
+        description=(
+            "Serve the PilotNet explorer: every browser tab gets its own monitor (camera with ROI, "
+            "steering, salient objects, layers, shift test, 3D view, export). Reads only the "
+            "files and folders given."
+        ),
+    )
+    p.add_argument(
+        "paths",
+        nargs="*",
+        metavar="PATH",
+        help=f"MCAP recordings or folders of them (default: the bundled {BUNDLED_RECORDINGS.name}/)",
+    )
+    p.add_argument(
+        "--model",
+        default=None,
+        metavar="FILE",
+        help=(
+            "checkpoint to explain (default: the shipped model); "
+            f"'{UNTRAINED}' uses PilotNet with seeded random weights, to try the GUI before a "
+            "model is trained (its saliency and steering mean nothing)"
+        ),
+    )
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument(
+        "--port", type=int, default=8080, help="port (default 8080; the next free one if busy)"
+    )
+    p.set_defaults(func=run)
+
+
+def serve(
+    paths: list[str | Path] | None = None,
+    model: str | None = None,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+) -> int:
+    """Run the explorer until interrupted; the lead's `pilotnet demo` calls this too."""
+    m, label = resolve_model(model)
+    from app.server import Explorer  # viser is imported by the app only, never by pilotnet/
+
+    explorer = Explorer(
+        list(paths) if paths else [BUNDLED_RECORDINGS], m, host, port, model_label=label
+    )
+    n_ok = sum(1 for i in explorer.catalog if not i.error)
+    print(
+        f"PilotNet explorer: {explorer.url}  ({n_ok} of {len(explorer.catalog)} recordings, model: {label})"
+    )
+    for i in explorer.catalog:
+        if i.error:
+            print(f"  unreadable: {i.error}")
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        explorer.stop()
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    return serve(args.paths, args.model, args.host, args.port)
