@@ -7,6 +7,7 @@ never decodes a video and the validation split can never share a drive with trai
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
@@ -158,3 +159,141 @@ def segment_ids(timestamps_ns: Iterable[int], segment_s: float) -> np.ndarray:
     if len(t) == 0:
         return np.zeros(0, np.int64)
     return ((t - t[0]) // int(segment_s * 1e9)).astype(np.int64)
+
+
+# --- samples from drive logs (real or synthetic), with the paper's augmentation ----------------
+
+
+def camera_of(rec, mount_height_m: float | None = None, pitch_rad: float | None = None):
+    """The `CameraModel` of a recording: its metadata's calibration, else its intrinsics, else a guess.
+
+    Mount height and pitch are not part of CameraInfo; synthetic drives store them in the metadata,
+    real logs need them from the user (defaults 1.4 m and level, a typical roof camera).
+    """
+    import json
+    import math
+
+    from pilotnet.augment import CameraModel
+
+    meta = rec.metadata.get("pilotnet", {}) if hasattr(rec, "metadata") else {}
+    text = meta.get("calibration")
+    d = {}
+    if text:
+        try:
+            d = json.loads(text) if isinstance(text, str) else dict(text)
+        except ValueError:
+            d = {}
+    w, h = rec.width, rec.height
+    if "fx" not in d and len(d.get("K", ())) == 9:  # CameraCalibration's row-major K
+        k = [float(v) for v in d["K"]]
+        d.update(fx=k[0], fy=k[4], cx=k[2], cy=k[5])
+    if "fx" not in d:
+        cal = getattr(rec, "calibration", None)
+        if cal is not None and len(cal.K) == 9 and cal.K[0] > 0:
+            d.update(
+                fx=cal.K[0],
+                fy=cal.K[4],
+                cx=cal.K[2],
+                cy=cal.K[5],
+                width=cal.width,
+                height=cal.height,
+            )
+        else:  # no intrinsics at all: a 60 degree lens, the usual dash-cam field of view
+            f = (w / 2) / math.tan(math.radians(30))
+            d.update(fx=f, fy=f, cx=w / 2, cy=h / 2, width=w, height=h)
+    if "pitch_rad" not in d and "pitch_deg" in d:
+        d["pitch_rad"] = math.radians(float(d["pitch_deg"]))
+    if mount_height_m is not None:
+        d["mount_height_m"] = mount_height_m
+    if pitch_rad is not None:
+        d["pitch_rad"] = pitch_rad
+    cam = CameraModel.from_dict({"width": w, "height": h, **d})
+    return cam if (cam.width, cam.height) == (w, h) else cam.scaled(w, h)
+
+
+def frame_speeds(rec, indices: Sequence[int], default_mps: float) -> np.ndarray:
+    """Speed (m/s) at each frame from the steering messages' `speed` field, else `default_mps`."""
+    out = np.full(len(indices), float(default_mps))
+    topic = getattr(rec, "steering_topic", None)
+    if not topic:
+        return out
+    for k, i in enumerate(indices):
+        try:
+            msg = rec.message_at(topic, int(i))
+        except Exception:  # a vendor message without a speed, or none near this frame
+            msg = None
+        v = msg.get("speed") if isinstance(msg, dict) else getattr(msg, "speed", None)
+        if isinstance(v, (int, float)) and math.isfinite(v) and v >= 0:
+            out[k] = float(v)
+    return out
+
+
+def recording_samples(
+    rec,
+    roi,
+    fps: float = TRAIN_FPS,
+    augment_per_frame: int = 2,
+    augment_range=None,
+    camera=None,
+    default_speed_mps: float = 10.0,
+    side_cameras: dict[str, float] | None = None,
+    seed: int = 0,
+    group_name: str | None = None,
+    segment_s: float | None = None,
+    curve_bins: int = 10,
+    curve_max_ratio: float = 8.0,
+) -> SampleSet:
+    """Samples from one log: each 10 fps frame as recorded, `augment_per_frame` randomly shifted and
+    rotated views (flat-ground viewpoint transform, label corrected to return in 2 s), and each
+    side camera (topic -> lateral offset in metres, right positive) as a fixed shift.
+
+    Frames without a steering value are skipped. `segment_s` gives each segment of the log its own
+    group so a single long log can still be split for validation.
+    """
+    from pilotnet.augment import AugmentRange, corrected_steering, viewpoint_transform
+    from pilotnet.preprocess import to_network_input
+
+    aug = augment_range or AugmentRange()
+    cam = camera or camera_of(rec)
+    rng = np.random.default_rng([seed, 0x5A4D])
+    steering = np.asarray(rec.steering, np.float64)
+    idx = sample_at_fps(rec.timestamps_ns, fps)
+    idx = idx[~np.isnan(steering[idx])]
+    speeds = frame_speeds(rec, idx, default_speed_mps)
+    seg = (
+        segment_ids(rec.timestamps_ns, segment_s)[idx]
+        if segment_s
+        else np.zeros(len(idx), np.int64)
+    )
+    inputs, labels, groups = [], [], []
+    for k, i in enumerate(idx):
+        img = rec.image(int(i))
+        views = [img]
+        labs = [steering[i]]
+        shifts, yaws = aug.sample(rng, augment_per_frame)
+        for d, psi in zip(shifts, yaws, strict=True):
+            views.append(viewpoint_transform(img, cam, float(d), float(psi)))
+            labs.append(corrected_steering(steering[i], d, psi, speeds[k]))
+        for topic, offset in (side_cameras or {}).items():
+            side = rec.image_at(topic, int(i), unchanged=False)
+            if side is None:
+                continue
+            views.append(side)
+            labs.append(corrected_steering(steering[i], offset, 0.0, speeds[k]))
+        x = to_network_input(views, roi)  # (V, 3, 66, 200) float 0..255
+        inputs.append(x.round().clamp(0, 255).to(torch.uint8))
+        labels += labs
+        groups += [int(seg[k])] * len(views)
+    if not inputs:
+        return SampleSet.empty()
+    labels_arr = np.asarray(labels, np.float32)
+    base = group_name or str(getattr(rec, "path", "recording"))
+    n_groups = int(max(groups)) + 1
+    names = [base] if n_groups == 1 else [f"{base}#{j}" for j in range(n_groups)]
+    return SampleSet(
+        torch.cat(inputs),
+        torch.from_numpy(labels_arr),
+        torch.from_numpy(curve_weights(labels_arr, curve_bins, curve_max_ratio)),
+        np.asarray(groups, np.int64),
+        names,
+    )

@@ -90,3 +90,74 @@ def test_sampleset_checks_shapes():
             torch.ones(2),
             np.zeros(2),
         )
+
+
+def write_drive(path, n=30, fps=30.0, speed=8.0, calibration=None):
+    """A tiny real MCAP drive: a gradient image that moves with the frame index, steering i/1000."""
+    from pilotnet.recording_writer import RecordingWriter
+
+    meta = {}
+    if calibration is not None:
+        meta["calibration"] = calibration
+    with RecordingWriter(path, metadata=meta) as w:
+        for i in range(n):
+            img = np.zeros((90, 160, 3), np.uint8)
+            img[..., 0] = (np.arange(160)[None, :] + 3 * i) % 256
+            img[45:, :, 1] = 120 + 60 * np.sin(np.arange(160) / 7.0)[None, :]
+            img[..., 2] = (np.arange(90)[:, None] * 2) % 256
+            w.add_frame(int(i * 1e9 / fps), img, steering=i / 1000, speed=speed)
+    return path
+
+
+def test_recording_samples_pairs_each_view_with_its_corrected_label(tmp_path):
+    """10 fps frames, each with two shifted views whose label implies the shift that made the image."""
+    from pilotnet.augment import AugmentRange, CameraModel, viewpoint_transform
+    from pilotnet.dataset import camera_of, recording_samples
+    from pilotnet.preprocess import Roi, to_network_input
+    from pilotnet.recordings import open_recording
+
+    cam = CameraModel.from_fov(160, 90, 60, 1.4, 0.05)
+    path = write_drive(tmp_path / "d.mcap", calibration=cam.to_dict())
+    roi = Roi(0.0, 0.4, 1.0, 0.6)
+    with open_recording(path) as rec:
+        assert camera_of(rec) == cam
+        s = recording_samples(
+            rec, roi, augment_per_frame=2, augment_range=AugmentRange(0.5, 0.0), seed=4
+        )
+        assert len(s) == 10 * 3 and s.group_names == [str(rec.path)]
+        L = 8.0 * 2.0  # speed from the steering messages, 2 s
+        for k in range(10):
+            frame = 3 * k
+            orig = s.labels[3 * k].item()
+            assert orig == pytest.approx(frame / 1000, abs=1e-6)
+            img = rec.image(frame)
+            assert torch.equal(
+                s.inputs[3 * k], to_network_input(img, roi)[0].round().to(torch.uint8)
+            )
+            for j in (1, 2):
+                d = (
+                    (s.labels[3 * k + j].item() - orig) * L**2 / 6
+                )  # positive left steering: +6d/L^2
+                assert abs(d) <= 0.5 + 1e-4
+                want = to_network_input(viewpoint_transform(img, cam, d, 0.0), roi)[0]
+                diff = (s.inputs[3 * k + j].float() - want).abs()
+                assert diff.mean() < 1.0  # float32 label round trip moves d by micrometres
+        again = recording_samples(
+            rec, roi, augment_per_frame=2, augment_range=AugmentRange(0.5, 0.0), seed=4
+        )
+        assert torch.equal(again.labels, s.labels)
+        segs = recording_samples(rec, roi, augment_per_frame=0, segment_s=0.5)
+        assert segs.groups.tolist() == [0] * 5 + [1] * 5 and len(segs.group_names) == 2
+
+
+def test_camera_of_a_log_without_calibration_guesses_a_60_degree_lens(tmp_path):
+    """No intrinsics: focal length from a 60 degree horizontal field of view, level camera at 1.4 m."""
+    import math as _m
+
+    from pilotnet.dataset import camera_of
+    from pilotnet.recordings import open_recording
+
+    with open_recording(write_drive(tmp_path / "d.mcap", n=3)) as rec:
+        cam = camera_of(rec, pitch_rad=0.1)
+    assert cam.fx == pytest.approx(80 / _m.tan(_m.radians(30)))
+    assert (cam.cx, cam.cy, cam.mount_height_m, cam.pitch_rad) == (80, 45, 1.4, 0.1)
