@@ -1,0 +1,354 @@
+"""The paper's shift test: move only the salient pixels (Class 1), only the rest (Class 2), or all.
+
+Bojarski et al. 2017 ("Explaining How a Deep Neural Network Trained with End-to-End Learning
+Steers a Car", Analysis section). Everything here works on the camera frame, in frame pixels:
+
+1. Saliency: a mask over the ROI (any method of `pilotnet.saliency`), mapped onto the frame.
+2. Salient pixels: mask above `threshold`. The paper does not give its threshold. By default the
+   threshold is the quantile of the mask inside the ROI that leaves `salient_share` = 5% of the ROI
+   above it. A fixed share, not a fixed value, because min-max normalised masks differ in spread
+   between frames and a lot between methods (VisualBackProp's product of five layers is far
+   peakier than a gradient map): with a fixed share every frame and every method gets the same
+   budget of salient pixels, so their fidelity scores compare like with like. Pass a number to use a
+   fixed threshold on the [0, 1] mask instead.
+3. Class 1: the salient pixels dilated by a disk of radius `dilation_px` frame pixels (paper: 30);
+   Class 2: every other pixel of the frame.
+4. Translating a class by d pixels along x (or y) moves its pixels as a layer. Class 1 is the
+   foreground: when it moves it is drawn over Class 2; when Class 2 moves, Class 1 stays on top,
+   unchanged. So Class 2 pixels that the moved objects do not land on keep their exact values when
+   Class 1 moves, and every Class 1 pixel keeps its value when Class 2 moves.
+5. Uncovered pixels (where the moved class was and nothing lands, and the strip a shift brings in
+   from beyond the frame edge) are filled by `fill`: "inpaint" (default, OpenCV Telea inpainting
+   of exactly those pixels from the pixels around them, radius 3, restricted to the ROI that the
+   network sees), "original" (the pixel the frame had there before the shift, which leaves a ghost
+   of a moved object), or "black".
+6. Every shifted frame goes through the same preprocessing as inference, and all of them (three
+   curves x all shifts) are run through the model in one batch.
+
+Fidelity score: the least-squares slope of each curve over the shifts, relative to the whole-image
+slope: `class1_rel = slope_class1 / slope_whole`, `class2_rel = slope_class2 / slope_whole`. The
+paper's claim is class1_rel near 1 (the salient objects alone steer as much as the whole image) and
+class2_rel near 0. Both are NaN when the whole-image slope is exactly zero (nothing to compare).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+
+from pilotnet.preprocess import (
+    Roi,
+    crop_resize,
+    mask_to_frame,
+    roi_to_network_input,
+    to_network_input,
+)
+from pilotnet.saliency import DEFAULT_METHOD, compute_saliency
+
+FILLS = ("inpaint", "original", "black")
+AXES = ("x", "y")
+CURVES = ("class1", "class2", "whole")
+DEFAULT_SHIFTS = range(-40, 41, 4)
+DEFAULT_SALIENT_SHARE = 0.05  # share of the ROI whose mask is above the default threshold
+DEFAULT_DILATION_PX = 30  # the paper's dilation, in camera-frame pixels
+INPAINT_RADIUS = 3  # Telea neighbourhood in pixels: enough for slivers a few pixels wide
+
+
+@dataclass(frozen=True)
+class Fidelity:
+    """Slopes of the three curves (output units per frame pixel) and the two relative scores."""
+
+    class1_rel: float  # slope_class1 / slope_whole: the paper expects about 1
+    class2_rel: float  # slope_class2 / slope_whole: the paper expects about 0
+    slope_class1: float
+    slope_class2: float
+    slope_whole: float
+
+
+@dataclass(frozen=True)
+class SalientClasses:
+    """Class 1 of a frame: salient pixels before dilation (`salient`) and after (`class1`)."""
+
+    salient: np.ndarray  # bool (H, W): mask above the threshold
+    class1: np.ndarray  # bool (H, W): `salient` dilated by `dilation_px`; Class 2 is ~class1
+    threshold: float  # the mask value used
+
+
+@dataclass
+class ShiftTestResult:
+    """Steering at each shift for Class 1, Class 2 and the whole image, with what produced it."""
+
+    shifts: np.ndarray  # (N,) int, frame pixels along `axis`
+    class1: np.ndarray  # (N,) output when only Class 1 is shifted
+    class2: np.ndarray  # (N,) output when only Class 2 is shifted
+    whole: np.ndarray  # (N,) output when the whole frame is shifted
+    fidelity: Fidelity
+    class1_mask: np.ndarray  # bool (H, W) frame: Class 1 (dilated)
+    salient_mask: np.ndarray  # bool (H, W) frame: salient pixels before dilation
+    mask_frame: np.ndarray  # float (H, W) saliency mask over the frame, 0 outside the ROI
+    threshold: float
+    output: float  # the model's output on the unshifted frame
+    roi: Roi
+    method: str
+    axis: str
+    fill: str
+    dilation_px: int
+
+
+def resolve_roi(model: nn.Module, roi: Roi | None) -> Roi:
+    """The ROI to use: the argument, else the checkpoint's (`model.roi`), else the default ROI."""
+    if roi is not None:
+        return roi
+    return getattr(model, "roi", None) or Roi()
+
+
+def disk(radius: int) -> np.ndarray:
+    """uint8 (2r+1, 2r+1) structuring element: the pixels within Euclidean distance r of the centre."""
+    yy, xx = np.mgrid[-radius : radius + 1, -radius : radius + 1]
+    return (xx * xx + yy * yy <= radius * radius).astype(np.uint8)
+
+
+def share_threshold(
+    mask_frame: np.ndarray, roi_box: tuple[int, int, int, int], share: float
+) -> float:
+    """The mask value that leaves `share` of the ROI's pixels strictly above it."""
+    if not 0 < share < 1:
+        raise ValueError(f"salient_share must be between 0 and 1, not {share}")
+    x0, y0, x1, y1 = roi_box
+    return float(np.quantile(mask_frame[y0:y1, x0:x1], 1.0 - share))
+
+
+def salient_classes(
+    mask_frame: np.ndarray,
+    roi_box: tuple[int, int, int, int] | None = None,
+    threshold: float | None = None,
+    salient_share: float = DEFAULT_SALIENT_SHARE,
+    dilation_px: int = DEFAULT_DILATION_PX,
+) -> SalientClasses:
+    """Split a frame by its saliency mask: salient = mask > threshold inside the ROI, then dilate."""
+    h, w = mask_frame.shape
+    x0, y0, x1, y1 = roi_box if roi_box is not None else (0, 0, w, h)
+    thr = (
+        share_threshold(mask_frame, (x0, y0, x1, y1), salient_share)
+        if threshold is None
+        else threshold
+    )
+    salient = np.zeros((h, w), bool)
+    salient[y0:y1, x0:x1] = mask_frame[y0:y1, x0:x1] > thr
+    if dilation_px < 0:
+        raise ValueError(f"dilation_px must be >= 0, not {dilation_px}")
+    class1 = salient
+    if dilation_px > 0 and salient.any():
+        class1 = cv2.dilate(salient.astype(np.uint8), disk(int(dilation_px))).astype(bool)
+    return SalientClasses(salient, class1, float(thr))
+
+
+def translate(arr: np.ndarray, d: int, axis: str = "x") -> tuple[np.ndarray, np.ndarray]:
+    """`out[p] = arr[p - d]` along x (columns) or y (rows), and where that source lies in the frame."""
+    if axis not in AXES:
+        raise ValueError(f"axis must be one of {AXES}, not {axis!r}")
+    ax = 1 if axis == "x" else 0
+    n = arr.shape[ax]
+    out = np.zeros_like(arr)
+    valid = np.zeros(arr.shape[:2], bool)
+    d = int(d)
+    if abs(d) < n:
+        src = slice(max(0, -d), n - max(0, d))
+        dst = slice(max(0, d), n - max(0, -d))
+        if ax == 1:
+            out[:, dst] = arr[:, src]
+            valid[:, dst] = True
+        else:
+            out[dst] = arr[src]
+            valid[dst] = True
+    return out, valid
+
+
+def fill_holes(
+    composed: np.ndarray,
+    holes: np.ndarray,
+    original: np.ndarray,
+    fill: str,
+    window: tuple[int, int, int, int] | None = None,
+) -> np.ndarray:
+    """Fill the uncovered pixels of a shifted frame (see the module docstring for the three fills)."""
+    out = composed.copy()
+    if fill == "original":
+        out[holes] = original[holes]
+    elif fill == "black":
+        out[holes] = 0
+    elif fill == "inpaint":
+        out[holes] = original[holes]  # outside the window; inside, overwritten by inpainting
+        h, w = holes.shape
+        x0, y0, x1, y1 = window if window is not None else (0, 0, w, h)
+        m = INPAINT_RADIUS + 1  # context around the window so its border is inpainted from outside
+        x0, y0, x1, y1 = max(0, x0 - m), max(0, y0 - m), min(w, x1 + m), min(h, y1 + m)
+        hole_win = holes[y0:y1, x0:x1]
+        if hole_win.any():
+            out[y0:y1, x0:x1] = cv2.inpaint(
+                np.ascontiguousarray(composed[y0:y1, x0:x1]),
+                hole_win.astype(np.uint8),
+                INPAINT_RADIUS,
+                cv2.INPAINT_TELEA,
+            )
+    else:
+        raise ValueError(f"fill must be one of {FILLS}, not {fill!r}")
+    return out
+
+
+def shift_region(
+    image: np.ndarray,
+    moving: np.ndarray,
+    d: int,
+    axis: str = "x",
+    fill: str = "inpaint",
+    moving_on_top: bool = True,
+    window: tuple[int, int, int, int] | None = None,
+) -> np.ndarray:
+    """Translate the pixels of `moving` (bool HxW) by d, keep the rest in place, fill what is uncovered.
+
+    `moving_on_top`: the moved pixels cover the fixed ones where they land (how Class 1 moves over
+    Class 2); False keeps every fixed pixel and shows the moved ones only elsewhere (how Class 2
+    moves behind Class 1). `window` (x0, y0, x1, y1) limits inpainting to the part that is used.
+    """
+    moved, src_in_frame = translate(image, d, axis)  # (H, W, 3)
+    moved_mask, _ = translate(moving, d, axis)
+    lands = moved_mask & src_in_frame  # where a moved pixel arrives
+    fixed = ~moving
+    if moving_on_top:
+        composed = np.where(lands[..., None], moved, np.where(fixed[..., None], image, 0))
+    else:
+        composed = np.where(fixed[..., None], image, np.where(lands[..., None], moved, 0))
+    holes = ~(lands | fixed)
+    return fill_holes(composed.astype(image.dtype), holes, image, fill, window)
+
+
+def shifted_images(
+    image: np.ndarray,
+    class1: np.ndarray,
+    d: int,
+    axis: str = "x",
+    fill: str = "inpaint",
+    window: tuple[int, int, int, int] | None = None,
+) -> dict[str, np.ndarray]:
+    """The three test frames for one shift d: only Class 1, only Class 2, or the whole frame moved."""
+    return {
+        "class1": shift_region(image, class1, d, axis, fill, True, window),
+        "class2": shift_region(image, ~class1, d, axis, fill, False, window),
+        "whole": shift_region(image, np.ones_like(class1), d, axis, fill, True, window),
+    }
+
+
+def slope(xs: np.ndarray, ys: np.ndarray) -> float:
+    """Least-squares slope of ys against xs (NaN with fewer than two distinct xs)."""
+    xs, ys = np.asarray(xs, float), np.asarray(ys, float)
+    if len(np.unique(xs)) < 2:
+        return math.nan
+    xc = xs - xs.mean()
+    return float((xc * (ys - ys.mean())).sum() / (xc * xc).sum())
+
+
+def fidelity(
+    shifts: np.ndarray, class1: np.ndarray, class2: np.ndarray, whole: np.ndarray
+) -> Fidelity:
+    """Slopes of the three curves and the Class 1 / Class 2 slopes relative to the whole image's."""
+    s1, s2, sw = slope(shifts, class1), slope(shifts, class2), slope(shifts, whole)
+    ok = math.isfinite(sw) and sw != 0.0
+    return Fidelity(s1 / sw if ok else math.nan, s2 / sw if ok else math.nan, s1, s2, sw)
+
+
+def _work_window(
+    box: tuple[int, int, int, int], shape: tuple[int, int], max_shift: int, axis: str
+) -> tuple[int, int, int, int]:
+    """The ROI grown by the largest shift along the axis and the inpainting context, in the frame."""
+    h, w = shape
+    x0, y0, x1, y1 = box
+    m = INPAINT_RADIUS + 1
+    gx, gy = (max_shift + m, m) if axis == "x" else (m, max_shift + m)
+    return max(0, x0 - gx), max(0, y0 - gy), min(w, x1 + gx), min(h, y1 + gy)
+
+
+def _check_frame(image: np.ndarray) -> None:
+    if not (isinstance(image, np.ndarray) and image.ndim == 3 and image.shape[2] == 3):
+        raise ValueError(
+            f"expected a uint8 (H, W, 3) RGB frame, got {getattr(image, 'shape', image)}"
+        )
+    if image.dtype != np.uint8:
+        raise ValueError(f"expected a uint8 (H, W, 3) RGB frame, got dtype {image.dtype}")
+
+
+def shift_test(
+    model: nn.Module,
+    image: np.ndarray,
+    roi: Roi | None = None,
+    shifts: Iterable[int] = DEFAULT_SHIFTS,
+    threshold: float | None = None,
+    salient_share: float = DEFAULT_SALIENT_SHARE,
+    dilation_px: int = DEFAULT_DILATION_PX,
+    method: str = DEFAULT_METHOD,
+    fill: str = "inpaint",
+    axis: str = "x",
+    sign: str = "abs",
+) -> ShiftTestResult:
+    """Run the shift test on one camera frame (uint8 HxWx3 RGB); see the module docstring.
+
+    `roi=None` uses the checkpoint's ROI (`model.roi`, set by `load_model`), else the default ROI.
+    `threshold=None` picks the mask value that leaves `salient_share` of the ROI salient.
+    """
+    _check_frame(image)
+    if fill not in FILLS:
+        raise ValueError(f"fill must be one of {FILLS}, not {fill!r}")
+    roi = resolve_roi(model, roi)
+    shifts_arr = np.array(list(shifts), dtype=int)
+    if shifts_arr.size == 0:
+        raise ValueError("shifts must hold at least one shift")
+    h, w = image.shape[:2]
+    box = roi.pixels(w, h)
+    device = next(model.parameters()).device
+
+    x = to_network_input(image, roi).to(device)  # (1, 3, 66, 200)
+    sal = compute_saliency(model, x, method, sign)
+    mask_frame = mask_to_frame(sal.mask[0, 0].cpu().numpy(), roi, w, h)  # (H, W)
+    classes = salient_classes(mask_frame, box, threshold, salient_share, dilation_px)
+
+    # Only the ROI reaches the network, and a shift of d brings in pixels from at most |d| beyond
+    # it, so shifting a window of the frame gives the same ROI pixels as shifting the whole frame.
+    wx0, wy0, wx1, wy1 = _work_window(box, (h, w), int(np.abs(shifts_arr).max()), axis)
+    sub, sub_class1 = image[wy0:wy1, wx0:wx1], classes.class1[wy0:wy1, wx0:wx1]
+    x0, y0, x1, y1 = box
+    sub_box = (x0 - wx0, y0 - wy0, x1 - wx0, y1 - wy0)  # the ROI in window coordinates
+    # All shifted ROIs at the network's input size, in curve-major order: (3, N, 66, 200, 3).
+    crops = np.empty((len(CURVES), len(shifts_arr), *crop_resize(image, roi).shape), np.uint8)
+    for j, d in enumerate(shifts_arr):
+        frames = shifted_images(sub, sub_class1, int(d), axis, fill, window=sub_box)
+        for i, name in enumerate(CURVES):
+            crops[i, j] = crop_resize(
+                frames[name][sub_box[1] : sub_box[3], sub_box[0] : sub_box[2]], Roi(0, 0, 1, 1)
+            )
+    batch = roi_to_network_input(crops.reshape(-1, *crops.shape[2:])).to(device)  # (3N, 3, 66, 200)
+    with torch.no_grad():
+        out = model(batch).reshape(len(CURVES), len(shifts_arr)).double().cpu().numpy()  # (3, N)
+    c1, c2, wh = out
+    return ShiftTestResult(
+        shifts=shifts_arr,
+        class1=c1,
+        class2=c2,
+        whole=wh,
+        fidelity=fidelity(shifts_arr, c1, c2, wh),
+        class1_mask=classes.class1,
+        salient_mask=classes.salient,
+        mask_frame=mask_frame,
+        threshold=classes.threshold,
+        output=float(sal.output.reshape(-1)[0]),
+        roi=roi,
+        method=method,
+        axis=axis,
+        fill=fill,
+        dilation_px=int(dilation_px),
+    )
