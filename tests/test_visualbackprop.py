@@ -258,3 +258,17 @@ def test_no_gradients_are_recorded():
     r = visual_backprop(model, torch.rand(1, 3, 66, 200) * 255)
     assert not r.mask.requires_grad and not r.output.requires_grad
     assert all(p.grad is None for p in model.parameters())
+
+
+def test_replacing_a_layer_after_a_first_call_is_picked_up():
+    """The per-model cache of layer parameters notices a swapped conv (kernel 3 -> 5 here)."""
+    torch.manual_seed(4)
+    model = nn.Sequential(nn.Conv2d(1, 2, 3, 1), nn.ReLU(), nn.Conv2d(2, 2, 3, 2), nn.ReLU())
+    x = torch.rand(1, 1, 15, 15)
+    visual_backprop(model, x)
+    model[2] = nn.Conv2d(2, 2, 5, 2)
+    nn.init.constant_(model[2].bias, 0.1)
+    _, _, mask = brute_force_vbp(model, x)
+    torch.testing.assert_close(
+        visual_backprop(model, x).mask[:, 0].double(), mask, rtol=1e-4, atol=1e-5
+    )

@@ -1,0 +1,120 @@
+"""Cost of each saliency method against the forward pass alone, at batch 1 and 64, in one run.
+
+Prints a Markdown table: median milliseconds per call and the ratio to the forward pass measured
+in the same run (this machine is shared and noisy; ratios travel better than milliseconds). Rows:
+forward alone, forward + VisualBackProp (this project's separable implementation), the same with a
+straightforward ConvTranspose2d chain (the usual port, for reference), and the comparison methods.
+
+    python benchmarks/bench_saliency.py [--repeats 30] [--batches 1 64]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+
+import torch
+from torch import nn
+
+from pilotnet import PilotNet, visual_backprop
+from pilotnet.visualbackprop import conv_relu_layers, normalize_per_image
+
+
+def convtranspose_vbp(model: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """VisualBackProp with one ConvTranspose2d per level, as public ports write it (reference)."""
+    pairs = conv_relu_layers(model)
+    feats: list[torch.Tensor] = []
+    hooks = [r.register_forward_hook(lambda m, i, o: feats.append(o.mean(1, keepdim=True))) for _, r in pairs]
+    try:
+        with torch.no_grad():
+            model(x)
+            sizes = [f.shape[-2:] for f in feats] + [x.shape[-2:]]
+            m = feats[-1]
+            for i in range(len(feats) - 1, -1, -1):
+                conv = pairs[i][0]
+                target = sizes[i - 1] if i > 0 else sizes[-1]
+                natural = [(m.shape[-2 + d] - 1) * conv.stride[d] + conv.kernel_size[d] for d in (0, 1)]
+                pad = tuple(int(target[d] - natural[d]) for d in (0, 1))
+                w = torch.ones(1, 1, *conv.kernel_size)
+                m = nn.functional.conv_transpose2d(m, w, stride=conv.stride, output_padding=pad)
+                if i > 0:
+                    m = m * feats[i - 1]
+            return normalize_per_image(m)
+    finally:
+        for h in hooks:
+            h.remove()
+
+
+def measure(fn: Callable[[], object], repeats: int) -> float:
+    """Median wall time in ms after two warm-up calls."""
+    fn(), fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times)
+
+
+def methods(model: nn.Module) -> dict[str, Callable[[torch.Tensor], object]]:
+    def forward(x):
+        with torch.no_grad():
+            return model(x)
+
+    table: dict[str, Callable[[torch.Tensor], object]] = {
+        "forward alone": forward,
+        "forward + VisualBackProp": lambda x: visual_backprop(model, x),
+        "forward + VBP, ConvTranspose2d chain": lambda x: convtranspose_vbp(model, x),
+    }
+    try:
+        from pilotnet.saliency import compute_saliency
+
+        for name, label in [
+            ("gradient", "input-gradient saliency"),
+            ("gradcam", "Grad-CAM (last conv)"),
+            ("integrated_gradients", "integrated gradients"),
+        ]:
+            table[label] = lambda x, n=name: compute_saliency(model, x, n)
+    except ImportError:
+        pass
+    return table
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--batches", type=int, nargs="+", default=[1, 64])
+    args = parser.parse_args()
+    torch.manual_seed(0)
+    model = PilotNet().eval()
+    results: dict[str, dict[int, float]] = {}
+    for b in args.batches:
+        x = torch.rand(b, 3, 66, 200) * 255
+        reps = args.repeats if b <= 8 else max(5, args.repeats // 3)
+        # Interleave rounds so that a burst of load on the machine hits every method alike.
+        rounds: dict[str, list[float]] = {}
+        for _ in range(3):
+            for name, fn in methods(model).items():
+                rounds.setdefault(name, []).append(measure(lambda fn=fn: fn(x), reps))
+        for name, ts in rounds.items():
+            results.setdefault(name, {})[b] = min(ts)
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, median of {args.repeats} calls (best of 3 rounds)\n")
+    header = "| method | " + " | ".join(f"batch {b} ms | x forward" for b in args.batches) + " |"
+    print(header)
+    print("|---|" + "---:|---:|" * len(args.batches))
+    fwd = results["forward alone"]
+    for name, per_batch in results.items():
+        cells = " | ".join(f"{per_batch[b]:.2f} | {per_batch[b] / fwd[b]:.2f}" for b in args.batches)
+        print(f"| {name} | {cells} |")
+    if "input-gradient saliency" in results:
+        for b in args.batches:
+            vbp = results["forward + VisualBackProp"][b]
+            grad = results["input-gradient saliency"][b]
+            print(f"\nbatch {b}: VisualBackProp costs {vbp / grad:.2f}x an input-gradient map", end="")
+        print()
+
+
+if __name__ == "__main__":
+    main()
