@@ -11,6 +11,7 @@ from pilotnet.errors import PilotNetError
 # Each module in pilotnet/commands/ has `register(subparsers)`, which adds its subcommand and sets
 # `func` to a function taking the parsed arguments. Listed in the order `--help` shows them.
 COMMAND_MODULES = [
+    "pilotnet.commands.demo",
     "pilotnet.commands.saliency",
     "pilotnet.commands.serve",
 ]
