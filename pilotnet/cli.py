@@ -14,6 +14,8 @@ COMMAND_MODULES = [
     "pilotnet.commands.demo",
     "pilotnet.commands.saliency",
     "pilotnet.commands.serve",
+    "pilotnet.commands.info",
+    "pilotnet.commands.import_",
 ]
 
 

@@ -387,6 +387,10 @@ class RecordingWriter:
             self._file.flush()
             os.fsync(self._file.fileno())
             self._file.close()
+            # mkstemp makes the file private (0600); a finished log gets the usual permissions.
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(self._tmp, 0o666 & ~umask)
             if self.overwrite:
                 os.replace(self._tmp, self.path)
             else:
