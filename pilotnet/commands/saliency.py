@@ -1,0 +1,135 @@
+"""`pilotnet saliency IMAGE`: saliency, the shift test and the report figures for one camera image."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from pilotnet.errors import PilotNetError
+from pilotnet.model import PilotNet
+from pilotnet.preprocess import Roi
+from pilotnet.saliency import METHODS
+from pilotnet.shift import AXES, DEFAULT_DILATION_PX, FILLS
+
+UNTRAINED = "untrained"
+UNTRAINED_SEED = 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "saliency",
+        help="saliency mask, shift test and report figures for one image",
+        description=(
+            "Compute the saliency mask of one camera image, run the paper's shift test (Class 1 "
+            "= salient pixels dilated, Class 2 = the rest) and write Figures 3, 4, 7 and 8 of "
+            "'Explaining How a Deep Neural Network Trained with End-to-End Learning Steers a Car' "
+            "plus the Figure 8 data as CSV."
+        ),
+    )
+    p.add_argument("image", type=Path, help="a camera image (JPEG, PNG, ...)")
+    p.add_argument(
+        "--model",
+        default=None,
+        help="checkpoint file (default: the shipped model); 'untrained' = a randomly "
+        f"initialised PilotNet (seed {UNTRAINED_SEED}) with the default ROI, for demos and tests",
+    )
+    p.add_argument(
+        "--roi",
+        default=None,
+        help="region of interest 'left,top,width,height' as fractions of the frame (all <= 1) "
+        "or in pixels (default: the checkpoint's ROI)",
+    )
+    p.add_argument(
+        "--out", type=Path, default=None, help="output folder (default: saliency-IMAGESTEM)"
+    )
+    p.add_argument("--method", choices=METHODS, default="visualbackprop", help="saliency method")
+    p.add_argument("--format", default="png,svg,pdf", help="figure formats, comma-separated")
+    p.add_argument("--fill", choices=FILLS, default="inpaint", help="what fills uncovered pixels")
+    p.add_argument("--axis", choices=AXES, default="x", help="shift direction")
+    p.add_argument("--max-shift", type=int, default=40, help="largest shift in frame pixels")
+    p.add_argument("--step", type=int, default=4, help="shift step in frame pixels")
+    p.add_argument(
+        "--dilation", type=int, default=DEFAULT_DILATION_PX, help="Class 1 dilation in frame pixels"
+    )
+    p.add_argument("--overwrite", action="store_true", help="replace existing figure files")
+    p.set_defaults(func=run)
+
+
+def read_image(path: Path) -> np.ndarray:
+    """A uint8 (H, W, 3) RGB image from any format OpenCV reads; PilotNetError naming the file."""
+    if not path.is_file():
+        raise PilotNetError(f"{path}: no such image file")
+    data = np.fromfile(path, np.uint8)
+    bgr = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    if bgr is None:
+        raise PilotNetError(f"{path}: not an image OpenCV can read")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)  # OpenCV decodes to BGR; the project works in RGB
+
+
+def untrained_model() -> PilotNet:
+    """A seeded randomly initialised PilotNet with the default ROI (the global RNG is left alone)."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(UNTRAINED_SEED)
+        model = PilotNet().eval()
+    model.roi = Roi()  # type: ignore[attr-defined]
+    return model
+
+
+def get_model(spec: str | None) -> PilotNet:
+    if spec == UNTRAINED:
+        return untrained_model()
+    from pilotnet.checkpoint import load_model
+
+    return load_model(spec)
+
+
+def run(args: argparse.Namespace) -> int:
+    frame = read_image(args.image)
+    h, w = frame.shape[:2]
+    model = get_model(args.model)
+    roi = None
+    if args.roi is not None:
+        try:
+            roi = Roi.parse(args.roi, w, h)
+        except ValueError as e:
+            raise PilotNetError(f"{args.image}: --roi {args.roi}: {e}") from None
+    if args.max_shift < 0 or args.step < 1:
+        raise PilotNetError(f"{args.image}: --max-shift must be >= 0 and --step >= 1")
+    from pilotnet.figures import parse_formats, report_figures  # matplotlib only when needed
+
+    try:
+        formats = parse_formats(args.format)
+    except ValueError as e:
+        raise PilotNetError(f"{args.image}: --format: {e}") from None
+    out = args.out if args.out is not None else Path(f"saliency-{args.image.stem}")
+    shifts = range(-args.max_shift, args.max_shift + 1, args.step)
+    report = report_figures(
+        model,
+        frame,
+        out,
+        roi=roi,
+        method=args.method,
+        formats=formats,
+        shifts=shifts,
+        dilation_px=args.dilation,
+        fill=args.fill,
+        overwrite=args.overwrite,
+    )
+    r, f = report.result, report.result.fidelity
+    name = (
+        "untrained PilotNet (seeded)"
+        if args.model == UNTRAINED
+        else (args.model or "shipped model")
+    )
+    print(f"{args.image} ({w}x{h}), model: {name}, ROI {r.roi.pixels(w, h)} px")
+    print(f"steering output: {r.output:+.6g} 1/m")
+    print(
+        f"shift test ({r.method}, {len(r.shifts)} shifts along {r.axis}, fill {r.fill}): "
+        f"Class 1 slope {f.class1_rel:.3f}x, Class 2 slope {f.class2_rel:.3f}x the whole image's"
+    )
+    print(f"wrote {len(report.paths)} files to {out}/")
+    return 0
