@@ -245,6 +245,7 @@ def align_steering(
 ) -> np.ndarray:
     """Steering at each frame time: linear interpolation between the samples before and after;
     NaN where those two are more than `max_gap_ns` apart, or beyond the ends by more than half of it.
+    A frame at exactly a sample's time takes that sample.
     """
     t = np.asarray(frame_times_ns, np.int64)
     out = np.full(t.shape, np.nan)
@@ -265,6 +266,9 @@ def align_steering(
     interp = v[jj - 1] + w * (v[np.minimum(jj, st.size - 1)] - v[jj - 1])
     ok = inside & (gap <= max_gap_ns)
     out[ok] = interp[ok]
+    # A frame logged at the very time of a sample takes that sample, whatever the gaps around it.
+    exact = (j > 0) & (st[np.maximum(j - 1, 0)] == t)
+    out[exact] = v[np.maximum(j - 1, 0)][exact]
     # At the ends (and exactly on the last sample) hold the nearest sample for half a gap.
     half = max_gap_ns / 2
     before = j == 0

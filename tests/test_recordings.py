@@ -31,7 +31,9 @@ def brute_force_align(frame_t, sample_t, values, max_gap):
     for t in frame_t:
         before = [(s, v) for s, v in zip(sample_t, values, strict=True) if s <= t]
         after = [(s, v) for s, v in zip(sample_t, values, strict=True) if s > t]
-        if before and after:
+        if before and before[-1][0] == t:
+            out.append(before[-1][1])
+        elif before and after:
             (s0, v0), (s1, v1) = before[-1], after[0]
             out.append(v0 + (t - s0) / (s1 - s0) * (v1 - v0) if s1 - s0 <= max_gap else math.nan)
         elif before:
