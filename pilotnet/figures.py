@@ -10,6 +10,7 @@ when `overwrite=True`.
 from __future__ import annotations
 
 import csv
+import io
 import os
 import tempfile
 from collections.abc import Iterable
@@ -119,7 +120,7 @@ def salient_objects_figure(
     _bare(top)
     bottom.imshow(frame)
     # Opacity follows the mask so weak saliency stays see-through and the road remains visible.
-    alpha = np.clip(mask_frame * 1.5, 0.0, 0.85)
+    alpha = np.clip(mask_frame * 2.0, 0.0, 0.9)
     im = bottom.imshow(mask_frame, cmap=MASK_CMAP, vmin=0, vmax=1, alpha=alpha)
     _roi_rect(bottom, roi, w, h)
     bottom.set_title(f"salient objects ({method} mask over the ROI)", fontsize=10)
@@ -231,19 +232,24 @@ def save_figure(
     return paths
 
 
+def shift_csv_text(result: ShiftTestResult) -> str:
+    """The Figure 8 data as CSV text: a header, then one row per shift with the three outputs."""
+    buf = io.StringIO()
+    out = csv.writer(buf, lineterminator="\n")
+    out.writerow([f"shift_{result.axis}_px", "class1", "class2", "whole"])
+    rows = zip(result.shifts, result.class1, result.class2, result.whole, strict=True)
+    for d, *values in rows:
+        out.writerow([int(d), *(f"{v:.9g}" for v in values)])
+    return buf.getvalue()
+
+
 def write_shift_csv(
     result: ShiftTestResult, path: str | os.PathLike, overwrite: bool = False
 ) -> Path:
-    """The Figure 8 data: one row per shift with the three steering outputs."""
-
-    def write(tmp: str) -> None:
-        with open(tmp, "w", newline="") as fh:
-            out = csv.writer(fh)
-            out.writerow([f"shift_{result.axis}_px", "class1", "class2", "whole"])
-            for row in zip(result.shifts, result.class1, result.class2, result.whole, strict=True):
-                out.writerow([int(row[0]), *(f"{v:.9g}" for v in row[1:])])
-
-    return _atomic_write(Path(path), write, overwrite)
+    """Write `shift_csv_text(result)` to `path` atomically."""
+    return _atomic_write(
+        Path(path), lambda t: Path(t).write_text(shift_csv_text(result)), overwrite
+    )
 
 
 @dataclass
