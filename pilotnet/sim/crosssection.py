@@ -1,0 +1,146 @@
+"""The road's cross-section as lookup tables: colour, texture strength and class as a function of d.
+
+Away from dashes and crosswalks the ground's look depends only on the lateral coordinate d. A fine
+master profile (1 mm samples) is painted once per world; then, for every image row, it is box
+filtered over that row's pixel footprint on the ground and resampled at half the footprint. A
+ground pixel's colour is then one table lookup (anti-aliased by construction), which is what keeps
+the renderer fast. Dashed lines get a second table (dashes painted) blended in by the dash pattern.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pilotnet.sim.labels import Label
+from pilotnet.sim.world import RoadStyle
+
+MASTER_RES_M = 0.001
+MARGIN_M = 15.0  # table reach beyond the widest view of a row, for offsets and curves
+
+
+@dataclass
+class RowTables:
+    """Per-row tables, concatenated: row r's samples start at `start[r]`, spacing `res[r]` from `d0[r]`."""
+
+    rgba: np.ndarray  # (n,) uint32 packed R, G, B and texture strength (A), dashes not painted
+    rgba_dash: np.ndarray  # (n,) uint32, dashes painted
+    label: np.ndarray  # (n,) uint8 class, dashes not painted
+    label_dash: np.ndarray  # (n,) uint8 class, dashes painted
+    near_dash: np.ndarray  # (n,) bool: the two versions differ here
+    start: np.ndarray  # (rows,) int64
+    count: np.ndarray  # (rows,) int64
+    d0: np.ndarray  # (rows,) float32
+    inv_res: np.ndarray  # (rows,) float32
+
+
+def master_profile(style: RoadStyle, colors: dict, d_lo: float, d_hi: float, dashes: bool):
+    """(d samples, (n, 4) float RGB + texture strength, (n,) labels) of the undisturbed cross-section."""
+    d = np.arange(d_lo, d_hi, MASTER_RES_M)
+    val = np.empty((len(d), 4), np.float32)
+    val[:, :3] = colors["terrain"]
+    val[:, 3] = 0.16
+    lab = np.full(len(d), int(Label.OTHER), np.uint8)
+
+    def paint(lo, hi, rgb, tex, label=None):
+        m = (d >= lo) & (d < hi)
+        val[m, :3] = rgb
+        val[m, 3] = tex
+        if label is not None:
+            lab[m] = int(label)
+
+    re, le, ew, sw = style.right_edge, style.left_edge, style.edge_width_m, style.sidewalk_m
+    if style.edge in ("curb", "gravel"):
+        edge_col = colors["curb"] if style.edge == "curb" else colors["gravel"]
+        tex = 0.05 if style.edge == "curb" else 0.22
+        if sw > 0:
+            paint(re - ew - sw, re - ew, colors["sidewalk"], 0.05)
+            paint(le + ew, le + ew + sw, colors["sidewalk"], 0.05)
+        paint(re - ew, re, edge_col, tex, Label.ROAD_EDGE)
+        paint(le, le + ew, edge_col, tex, Label.ROAD_EDGE)
+    paint(re, le, colors["asphalt"], 0.06, Label.ROAD)
+    if style.edge == "grass":
+        # Labelled band where asphalt meets grass; colours stay as painted.
+        band = 0.5 * ew
+        for e in (re, le):
+            lab[(d >= e - band) & (d < e + band)] = int(Label.ROAD_EDGE)
+    for m in style.markings:
+        if m.style == "dashed" and not dashes:
+            continue
+        offsets = (-0.11, 0.11) if m.style == "double" else (0.0,)
+        for off in offsets:
+            paint(
+                m.d + off - m.width / 2,
+                m.d + off + m.width / 2,
+                colors["marking"][m.color],
+                0.03,
+                Label.LANE_MARKING,
+            )
+    return d, val, lab
+
+
+def _pack(val: np.ndarray) -> np.ndarray:
+    """(n, 4) float 0..255 (A: texture strength 0..0.4 mapped to 0..255) -> (n,) uint32 little-endian RGBA."""
+    q = np.empty((len(val), 4), np.uint8)
+    q[:, :3] = np.clip(np.rint(val[:, :3]), 0, 255)
+    q[:, 3] = np.clip(np.rint(val[:, 3] * (255 / 0.4)), 0, 255)
+    return q.view(np.uint32).ravel()
+
+
+TEX_SCALE = 0.4 / 255  # A byte -> texture strength
+
+
+def row_tables(
+    style: RoadStyle, colors: dict, rows_x: np.ndarray, w_lat: np.ndarray, half_fov: float
+) -> RowTables:
+    """Box-filtered, resampled cross-section tables for ground rows at forward distances rows_x."""
+    reach = float(np.max(rows_x)) * np.tan(half_fov) * 1.15 + MARGIN_M
+    d_lo = min(style.right_edge, 0.0) - reach - 1.0
+    d_hi = max(style.left_edge, 0.0) + reach + 1.0
+    outs = {}
+    for dashes in (False, True):
+        d, val, lab = master_profile(style, colors, d_lo, d_hi, dashes)
+        integ = np.concatenate(
+            [np.zeros((1, 4)), np.cumsum(val.astype(np.float64), 0) * MASTER_RES_M]
+        )
+        edges = np.concatenate([d, [d[-1] + MASTER_RES_M]])
+        outs[dashes] = (edges, integ, d, lab)
+    rgba, rgba_d, labs, labs_d, starts, counts, d0s, invs = [], [], [], [], [], [], [], []
+    total = 0
+    for x, w in zip(rows_x, w_lat, strict=True):
+        w = max(float(w), 2 * MASTER_RES_M)
+        res = w / 2
+        r = x * np.tan(half_fov) * 1.15 + MARGIN_M
+        lo = max(d_lo + w, min(style.right_edge, 0.0) - r)
+        hi = min(d_hi - w, max(style.left_edge, 0.0) + r)
+        ds = lo + res * np.arange(int((hi - lo) / res) + 1)
+        per = {}
+        for dashes, (edges, integ, d, lab) in outs.items():
+            a = np.stack([np.interp(ds - w / 2, edges, integ[:, c]) for c in range(4)], -1)
+            b = np.stack([np.interp(ds + w / 2, edges, integ[:, c]) for c in range(4)], -1)
+            per[dashes] = (
+                _pack((b - a) / w),
+                lab[np.clip(np.rint((ds - d[0]) / MASTER_RES_M).astype(np.int64), 0, len(d) - 1)],
+            )
+        rgba.append(per[False][0])
+        rgba_d.append(per[True][0])
+        labs.append(per[False][1])
+        labs_d.append(per[True][1])
+        starts.append(total)
+        counts.append(len(ds))
+        d0s.append(lo)
+        invs.append(1 / res)
+        total += len(ds)
+    rgba_a, rgba_b = np.concatenate(rgba), np.concatenate(rgba_d)
+    return RowTables(
+        rgba=rgba_a,
+        rgba_dash=rgba_b,
+        label=np.concatenate(labs),
+        label_dash=np.concatenate(labs_d),
+        near_dash=rgba_a != rgba_b,
+        start=np.array(starts, np.int64),
+        count=np.array(counts, np.int64),
+        d0=np.array(d0s, np.float32),
+        inv_res=np.array(invs, np.float32),
+    )
