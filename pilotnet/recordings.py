@@ -120,7 +120,8 @@ class JsonDecoderFactory(DecoderFactory):
     ) -> Callable[[bytes], Any] | None:
         if message_encoding != "json":
             return None
-        return lambda data: json.loads(bytes(data))
+        decode = json.JSONDecoder().decode
+        return lambda data: decode(bytes(data).decode("utf-8"))
 
 
 def _decoder_factories() -> list[DecoderFactory]:
@@ -498,6 +499,7 @@ class Recording:
         self._cache: OrderedDict[int, bytes] = OrderedDict()
         self._cache_size = max(1, int(cache_chunks))
         self._decoders: dict[int, Callable[[bytes], Any]] = {}
+        self._size_hint: dict[str, int] = {}
         self._factories = _decoder_factories()
         self._max_gap_ns = int(max_gap_s * 1e9)
         self._open_args = dict(
@@ -910,13 +912,22 @@ class Recording:
         if k < 0 or self._chunks[k].compression == "":
             # Outside a chunk, or in an uncompressed one: read just this message from the file.
             base = off if k < 0 else self._chunks[k].records_offset + off
-            head = _read_exact(self._fd, 9 + 22, base)
+            # One read of header and payload, sized by the topic's last message (frames of a
+            # topic are alike); a second read only when this one is larger.
+            hint = self._size_hint.get(idx.topic, 1024)
+            head = os.pread(self._fd, 31 + hint, base)
+            if len(head) < 31:
+                raise McapError(f"message at byte {base} is cut off")
             op, length = _RECORD_HEADER.unpack_from(head)
-            if op != Opcode.MESSAGE or len(head) < 31:
+            if op != Opcode.MESSAGE:
                 raise McapError(f"no message record at byte {base}")
             cid, _seq, log_time, _pub = _MESSAGE_HEADER.unpack_from(head, 9)
-            data = _read_exact(self._fd, length - 22, base + 31)
-            if len(data) < length - 22:
+            size = length - 22
+            self._size_hint[idx.topic] = size + 64
+            if size <= len(head) - 31:
+                return cid, log_time, head[31 : 31 + size]
+            data = head[31:] + _read_exact(self._fd, size - (len(head) - 31), base + len(head))
+            if len(data) < size:
                 raise McapError(f"message at byte {base} is cut off")
             return cid, log_time, data
         buf = self._chunk_bytes(k)
