@@ -117,7 +117,7 @@ def disk(radius: int) -> np.ndarray:
 def share_threshold(
     mask_frame: np.ndarray, roi_box: tuple[int, int, int, int], share: float
 ) -> float:
-    """The mask value that leaves `share` of the ROI's pixels strictly above it."""
+    """The mask value that leaves `share` of the ROI's pixels strictly above it (fewer on ties)."""
     if not 0 < share < 1:
         raise ValueError(f"salient_share must be between 0 and 1, not {share}")
     x0, y0, x1, y1 = roi_box
@@ -180,20 +180,25 @@ def fill_holes(
     """Fill the uncovered pixels of a shifted frame (see the module docstring for the three fills)."""
     out = composed.copy()
     if fill == "original":
-        out[holes] = original[holes]
+        np.copyto(out, original, where=holes[..., None])
     elif fill == "black":
-        out[holes] = 0
+        pass  # `composed` is zero in the holes
     elif fill == "inpaint":
-        out[holes] = original[holes]  # outside the window; inside, overwritten by inpainting
+        np.copyto(out, original, where=holes[..., None])  # outside the window; inside, inpainted
         h, w = holes.shape
         x0, y0, x1, y1 = window if window is not None else (0, 0, w, h)
         m = INPAINT_RADIUS + 1  # context around the window so its border is inpainted from outside
         x0, y0, x1, y1 = max(0, x0 - m), max(0, y0 - m), min(w, x1 + m), min(h, y1 + m)
         hole_win = holes[y0:y1, x0:x1]
         if hole_win.any():
-            out[y0:y1, x0:x1] = cv2.inpaint(
-                np.ascontiguousarray(composed[y0:y1, x0:x1]),
-                hole_win.astype(np.uint8),
+            # Telea only reads pixels within its radius of a hole, so inpainting the holes' bounding
+            # box (plus that margin) gives the same pixels as the whole window, for less work.
+            ys, xs = np.nonzero(hole_win)
+            by0, by1 = y0 + max(0, ys.min() - m), y0 + min(y1 - y0, ys.max() + 1 + m)
+            bx0, bx1 = x0 + max(0, xs.min() - m), x0 + min(x1 - x0, xs.max() + 1 + m)
+            out[by0:by1, bx0:bx1] = cv2.inpaint(
+                np.ascontiguousarray(composed[by0:by1, bx0:bx1]),
+                holes[by0:by1, bx0:bx1].astype(np.uint8),
                 INPAINT_RADIUS,
                 cv2.INPAINT_TELEA,
             )
@@ -221,12 +226,12 @@ def shift_region(
     moved_mask, _ = translate(moving, d, axis)
     lands = moved_mask & src_in_frame  # where a moved pixel arrives
     fixed = ~moving
-    if moving_on_top:
-        composed = np.where(lands[..., None], moved, np.where(fixed[..., None], image, 0))
-    else:
-        composed = np.where(fixed[..., None], image, np.where(lands[..., None], moved, 0))
+    composed = np.zeros_like(image)
+    layers = [(fixed, image), (lands, moved)] if moving_on_top else [(lands, moved), (fixed, image)]
+    for where, src in layers:  # bottom layer first; copyto with `where` avoids fancy indexing
+        np.copyto(composed, src, where=where[..., None])
     holes = ~(lands | fixed)
-    return fill_holes(composed.astype(image.dtype), holes, image, fill, window)
+    return fill_holes(composed, holes, image, fill, window)
 
 
 def shifted_images(

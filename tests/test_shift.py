@@ -209,22 +209,24 @@ def road_frame(h: int, w: int) -> np.ndarray:
     return img
 
 
-def test_three_curves_are_one_batch_and_match_one_by_one():
-    """One forward for the saliency, one batch of 3 x N for the curves; each equals a lone re-run."""
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_three_curves_are_one_batch_and_match_one_by_one(axis):
+    """One forward for the saliency, one batch of 3 x N for the curves; each equals a lone re-run
+    on the whole shifted frame (the shift test itself only shifts a window around the ROI)."""
     model = seeded_model()
     frame = road_frame(120, 200)
     shifts = [-8, 0, 8]
     sizes: list[int] = []
     handle = model.register_forward_pre_hook(lambda _m, args: sizes.append(args[0].shape[0]))
     try:
-        r = shift_test(model, frame, shifts=shifts, dilation_px=5, fill="inpaint")
+        r = shift_test(model, frame, shifts=shifts, dilation_px=5, fill="inpaint", axis=axis)
     finally:
         handle.remove()
     assert sizes == [1, 3 * len(shifts)]
     roi = r.roi
     box = roi.pixels(200, 120)
     for j, d in enumerate(shifts):
-        frames = shifted_images(frame, r.class1_mask, d, "x", "inpaint", window=box)
+        frames = shifted_images(frame, r.class1_mask, d, axis, "inpaint", window=box)
         with torch.no_grad():
             lone = model(
                 to_network_input(np.stack([frames[k] for k in ("class1", "class2", "whole")]), roi)
