@@ -90,6 +90,27 @@ STEERING_KINDS = {
     "std_msgs/Float32": "float",
     "std_msgs/Float64": "float",
 }
+# ros2msg definitions of the common types, for logs whose schema the ROS 2 decoder cannot read
+# (ros2idl, as some recorders write): the CDR bytes are the same whichever way the type was defined.
+_SEP = "=" * 80 + "\n"
+_ROS2_HEADER = (
+    "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n"
+    + _SEP
+    + "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
+)
+BUILTIN_ROS2_MSGDEFS = {
+    "sensor_msgs/CompressedImage": "std_msgs/Header header\nstring format\nuint8[] data\n"
+    + _SEP
+    + _ROS2_HEADER,
+    "sensor_msgs/Image": "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\n"
+    "uint8 is_bigendian\nuint32 step\nuint8[] data\n" + _SEP + _ROS2_HEADER,
+    "ackermann_msgs/AckermannDriveStamped": "std_msgs/Header header\nackermann_msgs/AckermannDrive drive\n"
+    + _SEP
+    + "MSG: ackermann_msgs/AckermannDrive\nfloat32 steering_angle\nfloat32 steering_angle_velocity\n"
+    "float32 speed\nfloat32 acceleration\nfloat32 jerk\n" + _SEP + _ROS2_HEADER,
+    "std_msgs/Float32": "float32 data\n",
+    "std_msgs/Float64": "float64 data\n",
+}
 CALIBRATION_KINDS = {"foxglove/CameraCalibration", "sensor_msgs/CameraInfo"}
 # Topic names that mark an image topic as derived data rather than a camera.
 _NOT_CAMERA_WORDS = ("label", "mask", "saliency", "depth", "seg", "overlay", "debug")
@@ -948,6 +969,20 @@ class Recording:
             if dec is not None:
                 self._decoders[cid] = dec
                 return dec
+        builtin = BUILTIN_ROS2_MSGDEFS.get(normalize_schema_name(schema.name)) if schema else None
+        if builtin and ch.message_encoding == "cdr" and schema.encoding != "ros2msg":
+            # Same id, our definition: the factory's per-id cache stays consistent in this file.
+            stand_in = Schema(
+                id=schema.id, name=schema.name, encoding="ros2msg", data=builtin.encode()
+            )
+            for factory in self._factories:
+                dec = factory.decoder_for(ch.message_encoding, stand_in)
+                if dec is not None:
+                    self._decoders[cid] = dec
+                    self.notes.append(
+                        f"{ch.topic}: {schema.encoding} schema {schema.name} read with the built-in ros2msg definition"
+                    )
+                    return dec
         what = f"schema {schema.name!r} ({schema.encoding})" if schema else "no schema"
         raise RecordingError(
             f"{self.path}: cannot decode {ch.topic}: message encoding {ch.message_encoding!r}, {what}"

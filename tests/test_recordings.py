@@ -475,3 +475,112 @@ def test_copy_of_shared_mcap_is_untouched_by_reading(tmp_path):
     with open_recording(p) as rec:
         list(rec)
     assert (p.read_bytes(), p.stat().st_mtime_ns) == before
+
+
+# --- more dialects and damage ---------------------------------------------------------------
+
+
+def test_foxglove_sdk_log_with_json_steering(tmp_path):
+    """A log written by the Foxglove SDK itself (CompressedImageChannel, a JSON channel)."""
+    foxglove = pytest.importorskip(
+        "foxglove", reason="the Foxglove SDK (foxglove-sdk) is not installed"
+    )
+    from foxglove.channels import CompressedImageChannel
+    from foxglove.messages import CompressedImage, Timestamp
+    from mcap_dialects import png
+
+    p = tmp_path / "sdk.mcap"
+    ctx = foxglove.Context()
+    with foxglove.open_mcap(str(p), context=ctx):
+        cam = CompressedImageChannel("/camera/front", context=ctx)
+        steer = foxglove.Channel("/steering", context=ctx)
+        for i in range(5):
+            t = 10**9 + i * 50_000_000
+            ts = Timestamp(sec=t // 10**9, nsec=t % 10**9)
+            cam.log(
+                CompressedImage(timestamp=ts, frame_id="cam", format="png", data=png(pattern(i))),
+                log_time=t,
+            )
+            steer.log({"inverse_turning_radius": 0.01 * i}, log_time=t)
+    with open_recording(p) as rec:
+        assert len(rec) == 5 and rec.steering_topic == "/steering"
+        np.testing.assert_array_equal(rec[3].image, pattern(3))
+        np.testing.assert_allclose(rec.steering, 0.01 * np.arange(5))
+
+
+def test_ros2idl_image_schema_is_read_with_the_builtin_definition(tmp_path):
+    """A CompressedImage whose schema is ros2idl (which mcap-ros2-support cannot parse) decodes
+    through the built-in ros2msg definition, and a note says so."""
+    from mcap.writer import Writer
+    from mcap_dialects import ROS2_COMPRESSED, png
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    name = "sensor_msgs/msg/CompressedImage"
+    encode = serialize_dynamic(name, ROS2_COMPRESSED)[name]
+    p = tmp_path / "idl.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2")
+        sid = w.register_schema(
+            name, "ros2idl", b"module sensor_msgs { module msg { struct CompressedImage { }; }; };"
+        )
+        cid = w.register_channel("/camera/image/compressed", "cdr", sid)
+        for i in range(3):
+            hdr = {"stamp": {"sec": 0, "nanosec": i}, "frame_id": "c"}
+            w.add_message(
+                cid, i, encode({"header": hdr, "format": "png", "data": png(pattern(i))}), i
+            )
+        w.finish()
+    with open_recording(p) as rec:
+        np.testing.assert_array_equal(rec[2].image, pattern(2))
+        assert any("built-in ros2msg" in n for n in rec.notes)
+
+
+def test_damaged_compressed_chunk_spoils_only_its_own_frames(tmp_path):
+    """Zeroing one zstd chunk's data: its frames raise CorruptFrameError, every other frame reads."""
+    p = tmp_path / "z.mcap"
+    with RecordingWriter(p, compression="zstd", chunk_size=3000) as w:
+        for i in range(30):
+            w.add_image("/camera/image", i * 10**8, pattern(i), format="png")
+    with open_recording(p) as rec:
+        chunk = rec._chunks[1]
+        in_chunk = set(np.flatnonzero(rec._camera.chunk == 1).tolist())
+    assert in_chunk and len(in_chunk) < 30
+    data = bytearray(p.read_bytes())
+    body_start = chunk.records_offset  # compressed data start: the records field of the chunk
+    data[body_start : chunk.start + chunk.length] = bytes(chunk.start + chunk.length - body_start)
+    p.write_bytes(bytes(data))
+    with open_recording(p) as rec:
+        for i in range(30):
+            if i in in_chunk:
+                with pytest.raises(CorruptFrameError):
+                    rec[i]
+            else:
+                np.testing.assert_array_equal(rec[i].image, pattern(i))
+
+
+def test_messages_out_of_log_time_order_and_one_topic_on_two_channels(tmp_path):
+    """Frames written out of time order, on two channels of one topic (as ROS 1 conversions can
+    have): one camera topic, frames sorted by log time."""
+    import base64
+    import json
+
+    from mcap.writer import Writer
+    from mcap_dialects import png
+
+    p = tmp_path / "mixed.mcap"
+    order = [3, 0, 4, 1, 2, 5]
+    with open(p, "wb") as f:
+        w = Writer(f, chunk_size=2500)
+        w.start()
+        sid = w.register_schema("foxglove.CompressedImage", "jsonschema", b"{}")
+        chans = [w.register_channel("/cam", "json", sid), w.register_channel("/cam", "json", sid)]
+        for k, i in enumerate(order):
+            msg = {"data": base64.b64encode(png(pattern(i))).decode()}
+            w.add_message(chans[k % 2], i * 10**8, json.dumps(msg).encode(), i * 10**8)
+        w.finish()
+    with open_recording(p) as rec:
+        assert rec.camera_topics == ["/cam"] and len(rec) == 6
+        assert list(rec.timestamps_ns) == [i * 10**8 for i in range(6)]
+        for i in range(6):
+            np.testing.assert_array_equal(rec[i].image, pattern(i))
