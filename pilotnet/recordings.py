@@ -62,6 +62,10 @@ class CorruptFrameError(RecordingError):
         self.index = index
 
 
+class UnsupportedImageError(ValueError):
+    """An image encoding this reader does not decode (not damage: every frame of the topic has it)."""
+
+
 class RecordingWarning(UserWarning):
     """Something was recovered or assumed while reading a log (truncation, steering units, ...)."""
 
@@ -198,7 +202,7 @@ def decode_raw(
 ) -> np.ndarray:
     """A raw image message (rgb8, bgr8, rgba8, bgra8, mono8, mono16) -> uint8 RGB (H, W, 3)."""
     if encoding not in _RAW_CHANNELS:
-        raise ValueError(
+        raise UnsupportedImageError(
             f"raw image encoding {encoding!r} is not supported (rgb8, bgr8, rgba8, bgra8, mono8, mono16)"
         )
     bpp = _RAW_CHANNELS[encoding]
@@ -1089,10 +1093,10 @@ class Recording:
         try:
             _, msg = self._message(idx, j)
             return decode_image_message(kind, msg, unchanged)
-        except RecordingError as e:
-            if isinstance(e, CorruptFrameError):
-                raise
+        except RecordingError:
             raise
+        except UnsupportedImageError as e:
+            raise RecordingError(f"{self.path}: {idx.topic}: {e}") from None
         except Exception as e:
             t = int(idx.times_ns[j])
             raise CorruptFrameError(

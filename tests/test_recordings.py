@@ -584,3 +584,19 @@ def test_messages_out_of_log_time_order_and_one_topic_on_two_channels(tmp_path):
         assert list(rec.timestamps_ns) == [i * 10**8 for i in range(6)]
         for i in range(6):
             np.testing.assert_array_equal(rec[i].image, pattern(i))
+
+
+def test_unsupported_raw_encoding_is_an_error_not_a_corrupt_frame(tmp_path):
+    """A yuv422 RawImage is a RecordingError naming the encoding, not a CorruptFrameError."""
+    from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+    from mcap_protobuf.writer import Writer
+
+    p = tmp_path / "yuv.mcap"
+    with open(p, "wb") as f, Writer(f) as w:
+        msg = RawImage(width=4, height=2, encoding="yuv422", step=8, data=bytes(16))
+        w.write_message("/camera", msg, log_time=0, publish_time=0)
+    rec = open_recording(p)
+    with pytest.raises(RecordingError, match="yuv422") as e:
+        rec.image(0)
+    assert not isinstance(e.value, CorruptFrameError)
+    rec.close()
