@@ -9,6 +9,7 @@ import pytest
 import torch
 from matplotlib.colors import to_rgba
 
+from pilotnet import figures
 from pilotnet.errors import PilotNetError
 from pilotnet.figures import (
     CURVE_STYLE,
@@ -137,8 +138,9 @@ def test_csv_holds_the_plot_data(tmp_path, setup):
     )
 
 
-def test_report_writes_every_figure_and_refuses_a_second_time(tmp_path, setup):
+def test_report_writes_every_figure_and_refuses_a_second_time(tmp_path, setup, monkeypatch):
     """report_figures: four figures per format plus the CSV; rerunning needs overwrite."""
+    monkeypatch.setattr(figures, "DPI", 40)  # draft resolution: this is about which files appear
     model, frame, _ = setup
     rep = report_figures(model, frame, tmp_path / "out", formats="png", shifts=[-4, 0, 4])
     names = sorted(p.name for p in rep.paths)
