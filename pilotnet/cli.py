@@ -16,6 +16,8 @@ COMMAND_MODULES = [
     "pilotnet.commands.serve",
     "pilotnet.commands.info",
     "pilotnet.commands.import_",
+    "pilotnet.commands.train",
+    "pilotnet.commands.evaluate",
 ]
 
 

@@ -17,6 +17,7 @@ import torch
 from pilotnet.preprocess import INPUT_HEIGHT, INPUT_WIDTH
 
 TRAIN_FPS = 10.0  # the paper samples its 30 fps video at 10 fps: neighbours are near duplicates
+VIEW_RECORDED, VIEW_SHIFTED, VIEW_SIDE_CAMERA = 0, 1, 2  # what each sample's image is
 
 
 @dataclass
@@ -28,9 +29,12 @@ class SampleSet:
     weights: torch.Tensor  # (N,) float32 sampling weight (curve over-sampling), mean 1
     groups: np.ndarray  # (N,) int: which recording/segment; the validation split is by group
     group_names: list[str] = field(default_factory=list)  # name of each group id
+    views: np.ndarray | None = None  # (N,) int8: VIEW_RECORDED, VIEW_SHIFTED or VIEW_SIDE_CAMERA
 
     def __post_init__(self) -> None:
         n = len(self.labels)
+        if self.views is None:
+            self.views = np.zeros(n, np.int8)
         if (
             self.inputs.shape[1:] != (3, INPUT_HEIGHT, INPUT_WIDTH)
             or self.inputs.dtype != torch.uint8
@@ -38,7 +42,7 @@ class SampleSet:
             raise ValueError(
                 f"inputs must be uint8 (N, 3, 66, 200), got {self.inputs.dtype} {tuple(self.inputs.shape)}"
             )
-        if not (len(self.inputs) == len(self.weights) == len(self.groups) == n):
+        if not (len(self.inputs) == len(self.weights) == len(self.groups) == len(self.views) == n):
             raise ValueError("inputs, labels, weights and groups must have the same length")
 
     def __len__(self) -> int:
@@ -52,7 +56,12 @@ class SampleSet:
             self.weights[idx],
             self.groups[np.asarray(index, np.int64)],
             list(self.group_names),
+            self.views[np.asarray(index, np.int64)],
         )
+
+    def recorded_only(self) -> SampleSet:
+        """The views as recorded (no synthetic shifts, no side cameras): what validation scores."""
+        return self.subset(np.flatnonzero(self.views == VIEW_RECORDED))
 
     def nbytes(self) -> int:
         return self.inputs.numel() + 12 * len(self)
@@ -85,6 +94,7 @@ def concat(sets: Sequence[SampleSet]) -> SampleSet:
         torch.cat([s.weights for s in sets]),
         np.concatenate(groups),
         names,
+        np.concatenate([s.views for s in sets]),
     )
 
 
@@ -265,21 +275,24 @@ def recording_samples(
         if segment_s
         else np.zeros(len(idx), np.int64)
     )
-    inputs, labels, groups = [], [], []
+    inputs, labels, groups, kinds = [], [], [], []
     for k, i in enumerate(idx):
         img = rec.image(int(i))
         views = [img]
         labs = [steering[i]]
+        kinds.append(VIEW_RECORDED)
         shifts, yaws = aug.sample(rng, augment_per_frame)
         for d, psi in zip(shifts, yaws, strict=True):
             views.append(viewpoint_transform(img, cam, float(d), float(psi)))
             labs.append(corrected_steering(steering[i], d, psi, speeds[k]))
+            kinds.append(VIEW_SHIFTED)
         for topic, offset in (side_cameras or {}).items():
             side = rec.image_at(topic, int(i), unchanged=False)
             if side is None:
                 continue
             views.append(side)
             labs.append(corrected_steering(steering[i], offset, 0.0, speeds[k]))
+            kinds.append(VIEW_SIDE_CAMERA)
         x = to_network_input(views, roi)  # (V, 3, 66, 200) float 0..255
         inputs.append(x.round().clamp(0, 255).to(torch.uint8))
         labels += labs
@@ -296,4 +309,5 @@ def recording_samples(
         torch.from_numpy(curve_weights(labels_arr, curve_bins, curve_max_ratio)),
         np.asarray(groups, np.int64),
         names,
+        np.asarray(kinds, np.int8),
     )

@@ -125,6 +125,8 @@ def test_recording_samples_pairs_each_view_with_its_corrected_label(tmp_path):
             rec, roi, augment_per_frame=2, augment_range=AugmentRange(0.5, 0.0), seed=4
         )
         assert len(s) == 10 * 3 and s.group_names == [str(rec.path)]
+        assert s.views.tolist() == [0, 1, 1] * 10
+        assert torch.equal(s.recorded_only().labels, s.labels[::3])
         L = 8.0 * 2.0  # speed from the steering messages, 2 s
         for k in range(10):
             frame = 3 * k

@@ -1,0 +1,162 @@
+"""Rebuild the shipped model from nothing: render road-world drives, train, write the weights.
+
+`pilotnet train --ship` runs `rebuild_shipped`: training worlds use seeds 0..N-1 (every scenario
+in turn), validation worlds seeds 500.., and everything evaluated afterwards seeds >= 1000, so the
+evaluation roads are never seen in training. Samples are rendered at 320x180 (the network sees a
+200x66 crop of the ROI, so this is still more than its resolution) and passed through JPEG as the
+recordings store them. Data generation uses `workers` processes; training is the ordinary loop of
+`pilotnet.train`, resumable from OUT/checkpoint.pt.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import platform
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from pilotnet.checkpoint import SHIPPED_MODEL, load_checkpoint, save_checkpoint
+from pilotnet.dataset import SampleSet, concat, curve_weights
+from pilotnet.train import TrainConfig, train
+
+VAL_SEED_OFFSET = 500
+
+
+@dataclass(frozen=True)
+class ShipRecipe:
+    """How much road-world data the shipped model sees and how long it trains."""
+
+    train_worlds: int = 24  # seeds 0..23, scenarios in turn
+    frames_per_world: int = 150  # at 10 fps
+    shifted_views: int = 2  # extra views per frame from shifted/rotated poses
+    val_worlds: int = 6
+    val_frames_per_world: int = 40
+    road_m: float = 800.0
+    render_width: int = 320
+    render_height: int = 180
+    steps: int = 2000
+    batch_size: int = 32
+    lr: float = 1e-3
+    curve_max_ratio: float = 4.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _world_job(args: tuple) -> SampleSet:
+    """One world's samples (runs in a worker process)."""
+    import torch
+
+    from pilotnet.roadworld import TRAIN_SCENARIOS, world_samples
+    from pilotnet.sim.camera import Camera
+    from pilotnet.sim.scenarios import make_world
+
+    torch.set_num_threads(1)  # one process per core: threads inside would only contend
+    k, seed, frames, views, road_m, w, h = args
+    world = make_world(TRAIN_SCENARIOS[k % len(TRAIN_SCENARIOS)], seed, road_m)
+    cam = Camera(width=w, height=h)
+    roi = Camera().default_roi()
+    return world_samples(
+        world, cam, roi, seed=seed, shifted_views=views, max_frames=frames, group=0
+    )
+
+
+def generate(
+    recipe: ShipRecipe, workers: int = 2, progress: bool = True
+) -> tuple[SampleSet, SampleSet]:
+    """(train, validation) samples of the recipe's worlds."""
+    from tqdm import tqdm
+
+    r = recipe
+    jobs = [
+        (k, k, r.frames_per_world, r.shifted_views, r.road_m, r.render_width, r.render_height)
+        for k in range(r.train_worlds)
+    ]
+    jobs += [
+        (
+            k,
+            VAL_SEED_OFFSET + k,
+            r.val_frames_per_world,
+            r.shifted_views,
+            r.road_m,
+            r.render_width,
+            r.render_height,
+        )
+        for k in range(r.val_worlds)
+    ]
+    bar = tqdm(total=len(jobs), disable=not progress, desc="render worlds", unit="world")
+    results: list[SampleSet] = []
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as pool:
+            for res in pool.map(_world_job, jobs):
+                results.append(res)
+                bar.update(1)
+    else:
+        for j in jobs:
+            results.append(_world_job(j))
+            bar.update(1)
+    bar.close()
+    train_set = concat(results[: r.train_worlds])
+    val_set = concat(results[r.train_worlds :])
+    train_set.weights = __import__("torch").from_numpy(
+        curve_weights(train_set.labels.numpy(), max_ratio=r.curve_max_ratio)
+    )
+    return train_set, val_set
+
+
+def rebuild_shipped(
+    out: str | os.PathLike | None = None,
+    steps: int | None = None,
+    seed: int = 0,
+    progress: bool = True,
+    recipe: ShipRecipe | None = None,
+    workers: int = 2,
+    target: str | os.PathLike = SHIPPED_MODEL,
+) -> Path:
+    """Generate the drives, train, and write the shipped checkpoint (atomically) to `target`."""
+    from pilotnet.sim.camera import Camera
+
+    r = recipe or ShipRecipe()
+    if steps is not None:
+        r = ShipRecipe(**{**r.to_dict(), "steps": steps})
+    out = Path(out or "runs/ship")
+    t0 = time.monotonic()
+    train_set, val_set = generate(r, workers, progress)
+    t_data = time.monotonic() - t0
+    print(
+        f"rendered {len(train_set)} training and {len(val_set)} validation samples in {t_data:.0f} s",
+        flush=True,
+    )
+    cfg = TrainConfig(
+        steps=r.steps, batch_size=r.batch_size, lr=r.lr, seed=seed, eval_every=max(1, r.steps // 20)
+    )
+    roi = Camera().default_roi()
+    prov = {
+        "data": "road world (pilotnet.sim) only: procedurally generated, no third-party images",
+        "train_worlds": f"seeds 0..{r.train_worlds - 1}, scenarios in turn",
+        "validation_worlds": f"seeds {VAL_SEED_OFFSET}..{VAL_SEED_OFFSET + r.val_worlds - 1}",
+        "recipe": r.to_dict(),
+        "rebuild": "pilotnet train --ship",
+        "machine": f"{platform.machine()} {os.cpu_count()} cpus",
+    }
+    res = train(train_set, val_set, out, cfg, roi=roi, provenance=prov, progress=progress)
+    t_all = time.monotonic() - t0
+    ck = load_checkpoint(out / "model.pt")
+    prov = {
+        **ck.provenance,
+        "data_seconds": round(t_data),
+        "train_seconds": round(res.seconds),
+        "total_seconds": round(t_all),
+        "built": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+    }
+    path = save_checkpoint(target, ck.model, ck.roi, prov)
+    f = res.final
+    print(
+        f"shipped model {path}: {res.steps_done} steps, validation MAE {f.get('val_mae', float('nan')):.5f} 1/m; "
+        f"data {t_data:.0f} s + training {res.seconds:.0f} s = {t_all / 60:.1f} min",
+        flush=True,
+    )
+    return path
