@@ -85,7 +85,7 @@ def measure(path: Path, n_random: int, n_seq: int, n_baseline: int) -> dict:
     rec = open_recording(path)
     out["open_s"] = time.perf_counter() - t
     out["frames"] = len(rec)
-    out["chunks"] = len(rec._chunks)
+    out["chunks"] = len(rec._log.chunks)
     rng = np.random.default_rng(0)
     idx = rng.integers(0, len(rec), n_random)
     times = []
@@ -101,7 +101,7 @@ def measure(path: Path, n_random: int, n_seq: int, n_baseline: int) -> dict:
     # Decode alone, for the share of the cost that is JPEG.
     from pilotnet.recordings import decode_compressed
 
-    _, msg = rec._message(rec._camera, 0)
+    _, msg = rec._log.message(rec.topics[rec.camera_topic], 0)
     data = bytes(msg.data)
     t = time.perf_counter()
     for _ in range(50):

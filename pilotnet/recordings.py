@@ -1,9 +1,9 @@
 """Read drive logs (MCAP from ROS 2, ROS 1 via `mcap convert`, the Foxglove SDK, JSON) as frames.
 
-`open_recording(path)` finds the camera and steering topics by schema name, builds a frame index
-from the MCAP message indexes without decompressing anything, and then reads one chunk (or, for
-uncompressed chunks, one message) per frame through a small cache. Files without indexes, and
-logs cut short by a crash, are indexed by one scan over their complete chunks instead.
+`open_recording(path)` finds the camera and steering topics by schema name; `pilotnet.mcap_index`
+lists every message from the MCAP message indexes without decompressing anything and reads one
+message (uncompressed chunks) or one chunk (through a small cache) per frame. Files without
+indexes, and logs cut short by a crash, are indexed by one scan over their complete chunks.
 
 Steering is converted to the inverse turning radius 1/r (1/m, positive turns left, as PilotNet
 predicts it) with a bicycle model, and aligned to each frame's time by linear interpolation.
@@ -15,28 +15,17 @@ import base64
 import json
 import math
 import os
-import struct
-import threading
 import warnings
-from collections import OrderedDict
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
-from io import BytesIO
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
-from mcap.data_stream import ReadDataStream
-from mcap.decoder import DecoderFactory
-from mcap.exceptions import McapError
-from mcap.opcode import Opcode
-from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, Metadata, Schema
-from mcap.stream_reader import MAGIC_SIZE
-from mcap.summary import Summary
 
 from pilotnet.errors import RecordingError
+from pilotnet.mcap_index import McapIndex, TopicIndex, normalize_schema_name
 from pilotnet.preprocess import Roi
 from pilotnet.recording_writer import LABELS_TOPIC, METADATA_NAME, sniff_image_format
 from pilotnet.vehicle import (
@@ -45,13 +34,6 @@ from pilotnet.vehicle import (
     road_wheel_to_inverse_radius,
     steering_wheel_to_inverse_radius,
 )
-
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-_RECORD_HEADER = struct.Struct("<BQ")  # opcode, record length
-_MESSAGE_HEADER = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-_CHUNK_FIXED = (
-    8 + 8 + 8 + 4
-)  # start time, end time, uncompressed size, crc; then the compression string
 
 
 class CorruptFrameError(RecordingError):
@@ -73,13 +55,6 @@ class RecordingWarning(UserWarning):
 # --- what the schema names mean ----------------------------------------------------------------
 
 
-def normalize_schema_name(name: str) -> str:
-    """'sensor_msgs/msg/Image', 'sensor_msgs/Image', 'sensor_msgs::msg::Image' -> 'sensor_msgs/Image'."""
-    n = name.replace("::", "/").replace(".", "/")
-    parts = [p for p in n.split("/") if p and p != "msg"]
-    return "/".join(parts)
-
-
 CAMERA_KINDS = {
     "foxglove/CompressedImage": "compressed",
     "foxglove/RawImage": "raw",
@@ -93,27 +68,6 @@ STEERING_KINDS = {
     "dbw_mkz_msgs/SteeringReport": "dbw",
     "std_msgs/Float32": "float",
     "std_msgs/Float64": "float",
-}
-# ros2msg definitions of the common types, for logs whose schema the ROS 2 decoder cannot read
-# (ros2idl, as some recorders write): the CDR bytes are the same whichever way the type was defined.
-_SEP = "=" * 80 + "\n"
-_ROS2_HEADER = (
-    "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n"
-    + _SEP
-    + "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
-)
-BUILTIN_ROS2_MSGDEFS = {
-    "sensor_msgs/CompressedImage": "std_msgs/Header header\nstring format\nuint8[] data\n"
-    + _SEP
-    + _ROS2_HEADER,
-    "sensor_msgs/Image": "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\n"
-    "uint8 is_bigendian\nuint32 step\nuint8[] data\n" + _SEP + _ROS2_HEADER,
-    "ackermann_msgs/AckermannDriveStamped": "std_msgs/Header header\nackermann_msgs/AckermannDrive drive\n"
-    + _SEP
-    + "MSG: ackermann_msgs/AckermannDrive\nfloat32 steering_angle\nfloat32 steering_angle_velocity\n"
-    "float32 speed\nfloat32 acceleration\nfloat32 jerk\n" + _SEP + _ROS2_HEADER,
-    "std_msgs/Float32": "float32 data\n",
-    "std_msgs/Float64": "float64 data\n",
 }
 CALIBRATION_KINDS = {"foxglove/CameraCalibration", "sensor_msgs/CameraInfo"}
 # Topic names that mark an image topic as derived data rather than a camera.
@@ -135,27 +89,6 @@ def _get(msg: Any, name: str, default: Any = None) -> Any:
 
 
 # --- decoding ----------------------------------------------------------------------------------
-
-
-class JsonDecoderFactory(DecoderFactory):
-    """Decodes JSON messages to dicts (the mcap package has no JSON decoder factory)."""
-
-    def decoder_for(
-        self, message_encoding: str, schema: Schema | None
-    ) -> Callable[[bytes], Any] | None:
-        if message_encoding != "json":
-            return None
-        decode = json.JSONDecoder().decode
-        return lambda data: decode(bytes(data).decode("utf-8"))
-
-
-def _decoder_factories() -> list[DecoderFactory]:
-    """Fresh factories for one file: they cache by schema id, which only means something per file."""
-    from mcap_protobuf.decoder import DecoderFactory as ProtobufFactory
-    from mcap_ros1.decoder import DecoderFactory as Ros1Factory
-    from mcap_ros2.decoder import DecoderFactory as Ros2Factory
-
-    return [ProtobufFactory(), Ros2Factory(), Ros1Factory(), JsonDecoderFactory()]
 
 
 def decode_compressed(data: bytes | str, unchanged: bool = False) -> np.ndarray:
@@ -370,123 +303,6 @@ def _json_steering(msg: dict) -> tuple[float, str] | None:
     return None
 
 
-# --- the index ---------------------------------------------------------------------------------
-
-
-@dataclass
-class _ChunkInfo:
-    start: int  # file offset of the chunk record
-    length: int  # whole record, opcode and length included
-    compression: str
-    uncompressed_size: int
-    records_offset: int  # file offset of the first record inside (meaningful when uncompressed)
-
-
-@dataclass
-class TopicIndex:
-    """Every message of one topic, in log-time order: where it lies and when it was logged."""
-
-    topic: str
-    schema_name: str
-    message_encoding: str
-    times_ns: np.ndarray  # int64 (N,)
-    chunk: np.ndarray  # int32 (N,), -1 for a message outside any chunk
-    offset: np.ndarray  # int64 (N,), in the uncompressed chunk, or in the file when chunk is -1
-
-    def __len__(self) -> int:
-        return int(self.times_ns.size)
-
-    def nearest(self, t_ns: int) -> int:
-        """Index of the message closest in time to t_ns (ties: the earlier)."""
-        j = int(np.searchsorted(self.times_ns, t_ns))
-        if j == 0:
-            return 0
-        if j >= self.times_ns.size:
-            return self.times_ns.size - 1
-        return j - 1 if t_ns - self.times_ns[j - 1] <= self.times_ns[j] - t_ns else j
-
-
-class _IndexBuilder:
-    """Collects (channel, log time, chunk, offset) rows, then sorts them per topic."""
-
-    def __init__(self) -> None:
-        self.parts: dict[int, list[tuple[np.ndarray, np.ndarray, int]]] = {}
-
-    def add(self, channel_id: int, times: np.ndarray, offsets: np.ndarray, chunk: int) -> None:
-        self.parts.setdefault(channel_id, []).append((times, offsets, chunk))
-
-    def build(
-        self, channels: dict[int, Channel], schemas: dict[int, Schema]
-    ) -> dict[str, TopicIndex]:
-        by_topic: dict[str, list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]] = {}
-        for cid, parts in self.parts.items():
-            ch = channels.get(cid)
-            if ch is None:
-                continue
-            t = np.concatenate([p[0] for p in parts]).astype(np.int64)
-            o = np.concatenate([p[1] for p in parts]).astype(np.int64)
-            c = np.concatenate([np.full(p[0].size, p[2], np.int32) for p in parts])
-            by_topic.setdefault(ch.topic, []).append((cid, t, o, c))
-        out = {}
-        for topic, rows in by_topic.items():
-            t = np.concatenate([r[1] for r in rows])
-            o = np.concatenate([r[2] for r in rows])
-            c = np.concatenate([r[3] for r in rows])
-            # Log-time order; ties keep file order (chunk, then offset).
-            order = np.lexsort((o, c, t))
-            cid = rows[0][0]
-            ch = channels[cid]
-            schema = schemas.get(ch.schema_id)
-            out[topic] = TopicIndex(
-                topic,
-                schema.name if schema else "",
-                ch.message_encoding,
-                t[order],
-                c[order],
-                o[order],
-            )
-        return out
-
-
-def _read_exact(fd: int, size: int, offset: int) -> bytes:
-    data = os.pread(fd, size, offset)
-    while len(data) < size:
-        more = os.pread(fd, size - len(data), offset + len(data))
-        if not more:
-            break
-        data += more
-    return data
-
-
-def _decompress(chunk: Chunk | _ChunkInfo, data: bytes, uncompressed_size: int) -> bytes:
-    if chunk.compression == "":
-        return data
-    if chunk.compression == "zstd":
-        import zstandard
-
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=uncompressed_size)
-    if chunk.compression == "lz4":
-        import lz4.frame
-
-        return lz4.frame.decompress(data)
-    raise McapError(f"unsupported chunk compression {chunk.compression!r}")
-
-
-def _parse_chunk_record(body: bytes) -> Chunk:
-    return Chunk.read(ReadDataStream(BytesIO(body)))
-
-
-def _walk_records(buf: bytes) -> Iterator[tuple[int, int, int]]:
-    """(opcode, offset of the record, body length) for each complete record in a buffer."""
-    pos, end = 0, len(buf)
-    while pos + 9 <= end:
-        op, length = _RECORD_HEADER.unpack_from(buf, pos)
-        if pos + 9 + length > end:
-            return
-        yield op, pos, length
-        pos += 9 + length
-
-
 # --- the recording -----------------------------------------------------------------------------
 
 
@@ -518,14 +334,6 @@ class Recording:
     ):
         self.path = Path(path)
         self.warnings: list[str] = []
-        self.notes: list[str] = []
-        self.truncated = False
-        self._lock = threading.Lock()
-        self._cache: OrderedDict[int, bytes] = OrderedDict()
-        self._cache_size = max(1, int(cache_chunks))
-        self._decoders: dict[int, Callable[[bytes], Any]] = {}
-        self._size_hint: dict[str, int] = {}
-        self._factories = _decoder_factories()
         self._max_gap_ns = int(max_gap_s * 1e9)
         self._open_args = dict(
             camera_topic=camera_topic,
@@ -542,191 +350,20 @@ class Recording:
                 f"{self.path}: steering unit {steering_unit!r} is not one of {', '.join(STEERING_UNITS)}"
             )
 
-        self._fd = self._open_file()
+        self._log = McapIndex(self.path, cache_chunks, warn=self._warn)
+        self.notes: list[str] = self._log.notes  # one list: decoding adds notes later
+        self.topics: dict[str, TopicIndex] = self._log.topics
+        self.metadata: dict[str, dict[str, str]] = self._log.metadata
+        self.truncated, self.indexed = self._log.truncated, self._log.indexed
+        self.profile, self.library = self._log.profile, self._log.library
         try:
-            self._index()
             self._pick_camera(camera_topic)
             self._pick_steering(steering_topic, steering_unit, vehicle, wheelbase_m, steering_ratio)
         except BaseException:
-            os.close(self._fd)
-            self._fd = -1
+            self._log.close()
             raise
         self._steering_all: np.ndarray | None = None
         self._size: tuple[int, int] | None = None
-
-    # --- opening ---------------------------------------------------------------------------
-    def _open_file(self) -> int:
-        p = self.path
-        if not p.exists():
-            raise RecordingError(f"{p}: no such file")
-        if p.is_dir():
-            raise RecordingError(
-                f"{p}: is a folder; import it first (`pilotnet import udacity|images {p}`)"
-            )
-        try:
-            fd = os.open(p, os.O_RDONLY)
-        except OSError as e:
-            raise RecordingError(f"{p}: cannot open ({e.strerror})") from None
-        self._file_size = os.fstat(fd).st_size
-        head = os.pread(fd, 16, 0)
-        if self._file_size == 0:
-            os.close(fd)
-            raise RecordingError(f"{p}: empty file (0 bytes), not a drive log")
-        if not head.startswith(MCAP_MAGIC):
-            os.close(fd)
-            raise RecordingError(f"{p}: not an MCAP file ({_what_is(head)})")
-        return fd
-
-    def _index(self) -> None:
-        """Build the per-topic message index from the summary, or by one scan when it is missing."""
-        self._chunks: list[_ChunkInfo] = []
-        self.metadata: dict[str, dict[str, str]] = {}
-        summary: Summary | None = None
-        self.profile = ""
-        self.library = ""
-        with open(self.path, "rb") as f:
-            reader = SeekingReader(f)
-            try:
-                header = reader.get_header()
-                self.profile, self.library = header.profile, header.library
-            except Exception:  # a damaged header still leaves records to scan
-                pass
-            try:
-                summary = reader.get_summary()
-            except Exception:
-                summary = None
-                self.truncated = True
-            if summary is not None and summary.channels and summary.chunk_indexes:
-                try:
-                    for m in reader.iter_metadata():
-                        self._add_metadata(m)
-                except Exception:
-                    self.metadata = {}
-                    summary = None
-        if summary is not None and summary.channels and summary.chunk_indexes:
-            self.indexed = True
-            self._schemas = dict(summary.schemas)
-            self._channels = dict(summary.channels)
-            self.topics = self._index_from_summary(summary)
-        else:
-            self.indexed = False
-            self.topics = self._scan()
-
-    def _add_metadata(self, m: Metadata) -> None:
-        self.metadata.setdefault(m.name, {}).update(m.metadata)
-
-    def _index_from_summary(self, summary: Summary) -> dict[str, TopicIndex]:
-        builder = _IndexBuilder()
-        for ci in summary.chunk_indexes:
-            k = len(self._chunks)
-            comp_len = len(ci.compression.encode())
-            self._chunks.append(
-                _ChunkInfo(
-                    ci.chunk_start_offset,
-                    ci.chunk_length,
-                    ci.compression,
-                    ci.uncompressed_size,
-                    ci.chunk_start_offset + 9 + _CHUNK_FIXED + 4 + comp_len + 8,
-                )
-            )
-            if not ci.message_index_offsets:
-                # A chunk written without message indexes: read it once to list its messages.
-                self._index_chunk_contents(k, builder)
-                continue
-            start = min(ci.message_index_offsets.values())
-            block = _read_exact(self._fd, ci.message_index_length, start)
-            for op, pos, _length in _walk_records(block):
-                if op != Opcode.MESSAGE_INDEX:
-                    continue
-                cid, nbytes = struct.unpack_from("<HI", block, pos + 9)
-                n = nbytes // 16
-                rows = np.frombuffer(block, "<u8", count=2 * n, offset=pos + 9 + 6).reshape(n, 2)
-                builder.add(cid, rows[:, 0], rows[:, 1], k)
-        return builder.build(self._channels, self._schemas)
-
-    def _index_chunk_contents(self, k: int, builder: _IndexBuilder) -> None:
-        try:
-            buf = self._chunk_bytes(k)
-        except Exception as e:
-            self._warn(
-                f"chunk {k} at byte {self._chunks[k].start} is damaged ({e}); its messages are skipped"
-            )
-            return
-        rows: dict[int, list[tuple[int, int]]] = {}
-        for op, pos, length in _walk_records(buf):
-            if op == Opcode.MESSAGE:
-                cid, _seq, log_time, _pub = _MESSAGE_HEADER.unpack_from(buf, pos + 9)
-                rows.setdefault(cid, []).append((log_time, pos))
-            elif op == Opcode.SCHEMA:
-                s = Schema.read(ReadDataStream(BytesIO(buf[pos + 9 : pos + 9 + length])))
-                self._schemas.setdefault(s.id, s)
-            elif op == Opcode.CHANNEL:
-                c = Channel.read(ReadDataStream(BytesIO(buf[pos + 9 : pos + 9 + length])))
-                self._channels.setdefault(c.id, c)
-        for cid, r in rows.items():
-            a = np.array(r, np.int64)
-            builder.add(cid, a[:, 0], a[:, 1], k)
-
-    def _scan(self) -> dict[str, TopicIndex]:
-        """One pass over the records of a file without usable summary (unindexed or truncated)."""
-        self._schemas, self._channels = {}, {}
-        builder = _IndexBuilder()
-        top_rows: dict[int, list[tuple[int, int]]] = {}
-        pos, end = MAGIC_SIZE, self._file_size
-        complete = False
-        damaged_chunks = 0
-        while pos + 9 <= end:
-            op, length = _RECORD_HEADER.unpack(_read_exact(self._fd, 9, pos))
-            if pos + 9 + length > end:
-                break  # a record cut off by the end of the file
-            if op == Opcode.CHUNK:
-                body = _read_exact(self._fd, length, pos + 9)
-                try:
-                    chunk = _parse_chunk_record(body)
-                except Exception:
-                    break
-                comp_len = len(chunk.compression.encode())
-                k = len(self._chunks)
-                self._chunks.append(
-                    _ChunkInfo(
-                        pos,
-                        9 + length,
-                        chunk.compression,
-                        chunk.uncompressed_size,
-                        pos + 9 + _CHUNK_FIXED + 4 + comp_len + 8,
-                    )
-                )
-                before = len(self.warnings)
-                self._index_chunk_contents(k, builder)
-                damaged_chunks += len(self.warnings) > before
-            elif op == Opcode.MESSAGE:
-                cid, _seq, log_time, _pub = _MESSAGE_HEADER.unpack(
-                    _read_exact(self._fd, 22, pos + 9)
-                )
-                top_rows.setdefault(cid, []).append((log_time, pos))
-            elif op in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.METADATA):
-                stream = ReadDataStream(BytesIO(_read_exact(self._fd, length, pos + 9)))
-                if op == Opcode.SCHEMA:
-                    s = Schema.read(stream)
-                    self._schemas.setdefault(s.id, s)
-                elif op == Opcode.CHANNEL:
-                    c = Channel.read(stream)
-                    self._channels.setdefault(c.id, c)
-                else:
-                    self._add_metadata(Metadata.read(stream))
-            elif op in (Opcode.DATA_END, Opcode.FOOTER):
-                complete = True
-                break
-            elif op == 0 or op > 0x0F:
-                break  # not an MCAP record: damage
-            pos += 9 + length
-        for cid, r in top_rows.items():
-            a = np.array(r, np.int64)
-            builder.add(cid, a[:, 0], a[:, 1], -1)
-        topics = builder.build(self._channels, self._schemas)
-        if not complete:
-            self.truncated = True
-        return topics
 
     # --- choosing topics -------------------------------------------------------------------
     def _kind(self, topic: str) -> str | None:
@@ -790,7 +427,7 @@ class Recording:
         if self.truncated:
             self._warn(
                 f"truncated log (no summary or footer): recovered {len(self._camera)} frames of {chosen} "
-                f"from {len(self._chunks)} complete chunks"
+                f"from {len(self._log.chunks)} complete chunks"
             )
 
     def _steering_kind(self, topic: str) -> str | None:
@@ -912,90 +549,6 @@ class Recording:
         self.warnings.append(text)
         warnings.warn(f"{self.path}: {text}", RecordingWarning, stacklevel=4)
 
-    # --- reading messages ------------------------------------------------------------------
-    def _chunk_bytes(self, k: int) -> bytes:
-        with self._lock:
-            buf = self._cache.get(k)
-            if buf is not None:
-                self._cache.move_to_end(k)
-                return buf
-        info = self._chunks[k]
-        raw = _read_exact(self._fd, info.length, info.start)
-        if len(raw) < info.length:
-            raise McapError(f"chunk at byte {info.start} is cut off")
-        chunk = _parse_chunk_record(raw[9:])
-        buf = _decompress(chunk, chunk.data, chunk.uncompressed_size)
-        with self._lock:
-            self._cache[k] = buf
-            while len(self._cache) > self._cache_size:
-                self._cache.popitem(last=False)
-        return buf
-
-    def _raw_message(self, idx: TopicIndex, j: int) -> tuple[int, int, bytes]:
-        """(channel id, log time, payload) of message j of a topic."""
-        k, off = int(idx.chunk[j]), int(idx.offset[j])
-        if k < 0 or self._chunks[k].compression == "":
-            # Outside a chunk, or in an uncompressed one: read just this message from the file.
-            base = off if k < 0 else self._chunks[k].records_offset + off
-            # One read of header and payload, sized by the topic's last message (frames of a
-            # topic are alike); a second read only when this one is larger.
-            hint = self._size_hint.get(idx.topic, 1024)
-            head = os.pread(self._fd, 31 + hint, base)
-            if len(head) < 31:
-                raise McapError(f"message at byte {base} is cut off")
-            op, length = _RECORD_HEADER.unpack_from(head)
-            if op != Opcode.MESSAGE:
-                raise McapError(f"no message record at byte {base}")
-            cid, _seq, log_time, _pub = _MESSAGE_HEADER.unpack_from(head, 9)
-            size = length - 22
-            self._size_hint[idx.topic] = size + 64
-            if size <= len(head) - 31:
-                return cid, log_time, head[31 : 31 + size]
-            data = head[31:] + _read_exact(self._fd, size - (len(head) - 31), base + len(head))
-            if len(data) < size:
-                raise McapError(f"message at byte {base} is cut off")
-            return cid, log_time, data
-        buf = self._chunk_bytes(k)
-        op, length = _RECORD_HEADER.unpack_from(buf, off)
-        if op != Opcode.MESSAGE:
-            raise McapError(f"no message record at offset {off} of chunk {k}")
-        cid, _seq, log_time, _pub = _MESSAGE_HEADER.unpack_from(buf, off + 9)
-        return cid, log_time, buf[off + 31 : off + 9 + length]
-
-    def _decoder(self, cid: int) -> Callable[[bytes], Any]:
-        dec = self._decoders.get(cid)
-        if dec is not None:
-            return dec
-        ch = self._channels[cid]
-        schema = self._schemas.get(ch.schema_id) if ch.schema_id else None
-        for factory in self._factories:
-            dec = factory.decoder_for(ch.message_encoding, schema)
-            if dec is not None:
-                self._decoders[cid] = dec
-                return dec
-        builtin = BUILTIN_ROS2_MSGDEFS.get(normalize_schema_name(schema.name)) if schema else None
-        if builtin and ch.message_encoding == "cdr" and schema.encoding != "ros2msg":
-            # Same id, our definition: the factory's per-id cache stays consistent in this file.
-            stand_in = Schema(
-                id=schema.id, name=schema.name, encoding="ros2msg", data=builtin.encode()
-            )
-            for factory in self._factories:
-                dec = factory.decoder_for(ch.message_encoding, stand_in)
-                if dec is not None:
-                    self._decoders[cid] = dec
-                    self.notes.append(
-                        f"{ch.topic}: {schema.encoding} schema {schema.name} read with the built-in ros2msg definition"
-                    )
-                    return dec
-        what = f"schema {schema.name!r} ({schema.encoding})" if schema else "no schema"
-        raise RecordingError(
-            f"{self.path}: cannot decode {ch.topic}: message encoding {ch.message_encoding!r}, {what}"
-        )
-
-    def _message(self, idx: TopicIndex, j: int) -> tuple[int, Any]:
-        cid, log_time, data = self._raw_message(idx, j)
-        return log_time, self._decoder(cid)(data)
-
     # --- the public API --------------------------------------------------------------------
     def __len__(self) -> int:
         return len(self._camera)
@@ -1065,7 +618,7 @@ class Recording:
         for _topic, idx in sorted(self.topics.items()):
             if normalize_schema_name(idx.schema_name) in CALIBRATION_KINDS and len(idx):
                 try:
-                    _, m = self._message(idx, 0)
+                    _, m = self._log.message(idx, 0)
                     k = list(_get(m, "K", None) or _get(m, "k", None) or [])
                     d = list(_get(m, "D", None) or _get(m, "d", None) or [])
                     return CameraCalibration(
@@ -1091,7 +644,7 @@ class Recording:
 
     def _image(self, idx: TopicIndex, kind: str, j: int, unchanged: bool) -> np.ndarray:
         try:
-            _, msg = self._message(idx, j)
+            _, msg = self._log.message(idx, j)
             return decode_image_message(kind, msg, unchanged)
         except RecordingError:
             raise
@@ -1153,7 +706,7 @@ class Recording:
 
     def _steering_sample(self, j: int) -> float:
         try:
-            _, msg = self._message(self._steering_idx, j)
+            _, msg = self._log.message(self._steering_idx, j)
             return self._steering_value(msg)
         except RecordingError:
             raise
@@ -1242,7 +795,7 @@ class Recording:
         j = self.message_index(topic, i, tolerance_s)
         if j is None:
             return None
-        return self._message(self.topics[topic], j)[1]
+        return self._log.message(self.topics[topic], j)[1]
 
     def info(self) -> dict:
         """What `pilotnet info` prints: frames, topics, size, duration, rate, steering and assumptions."""
@@ -1275,10 +828,7 @@ class Recording:
 
     # --- lifetime --------------------------------------------------------------------------
     def close(self) -> None:
-        if self._fd >= 0:
-            os.close(self._fd)
-            self._fd = -1
-        self._cache.clear()
+        self._log.close()
 
     def __enter__(self) -> Recording:
         return self
@@ -1304,23 +854,6 @@ def _reopen(path: str, kwargs: dict) -> Recording:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RecordingWarning)
         return Recording(path, **kwargs)
-
-
-def _what_is(head: bytes) -> str:
-    """A guess at what a non-MCAP file is, for the error message."""
-    if head.startswith(b"#ROSBAG"):
-        return "a ROS 1 bag: convert it with `mcap convert in.bag out.mcap`"
-    if head.startswith(b"SQLite format 3"):
-        return (
-            "an SQLite file, perhaps a ROS 2 .db3 bag: convert it with `ros2 bag convert` to MCAP"
-        )
-    if head[4:8] == b"ftyp":
-        return "a video file: import it with `pilotnet import video`"
-    if sniff_image_format(head):
-        return "an image file: import a folder of images with `pilotnet import images`"
-    if head[:4] == b"\x89MCA":
-        return "a damaged MCAP header"
-    return "no MCAP magic at the start"
 
 
 def open_recording(

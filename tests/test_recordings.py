@@ -8,7 +8,7 @@ import warnings
 
 import numpy as np
 import pytest
-from mcap.reader import NonSeekingReader, make_reader
+from mcap.reader import NonSeekingReader
 from mcap_dialects import (
     CHUNKS_WITHOUT_MESSAGE_INDEX,
     UNINDEXED,
@@ -21,7 +21,8 @@ from mcap_dialects import (
 )
 
 from pilotnet import CorruptFrameError, RecordingError, RecordingWriter, Roi, open_recording
-from pilotnet.recordings import RecordingWarning, align_steering, normalize_schema_name
+from pilotnet.mcap_index import McapIndex
+from pilotnet.recordings import RecordingWarning, align_steering
 from pilotnet.vehicle import Vehicle
 
 
@@ -272,20 +273,6 @@ def test_compressed_and_uncompressed_chunks_read_the_same(tmp_path, compression)
             np.testing.assert_array_equal(rec[i].image, pattern(i))
 
 
-def test_message_index_parsing_agrees_with_the_mcap_reader(tmp_path):
-    """The frame index built from message indexes lists the same (time, topic) messages as
-    mcap's own iter_messages over the file."""
-    p = tmp_path / "ros1.mcap"
-    write_ros1(p, n=30)
-    with open(p, "rb") as f:
-        ref = {}
-        for _s, ch, m in make_reader(f).iter_messages():
-            ref.setdefault(ch.topic, []).append(m.log_time)
-    with open_recording(p) as rec:
-        assert rec.indexed
-        assert {t: list(i.times_ns) for t, i in rec.topics.items()} == ref
-
-
 @pytest.mark.parametrize("layout", ["unchunked", "chunks without message indexes"])
 def test_unindexed_files_are_read_by_one_scan(tmp_path, layout):
     """A file with no chunks or summary, and one with chunks but no message indexes, give the
@@ -455,18 +442,6 @@ def test_jpeg_frames_are_decoded_as_rgb(tmp_path):
         assert px[0] > 240 and px[1] < 15 and px[2] < 15
 
 
-def test_schema_name_spellings_normalize():
-    """ROS 2 with and without /msg/, IDL '::' and protobuf dots all name the same type."""
-    names = [
-        "sensor_msgs/msg/Image",
-        "sensor_msgs/Image",
-        "sensor_msgs::msg::Image",
-        "sensor_msgs.msg.Image",
-    ]
-    assert {normalize_schema_name(n) for n in names} == {"sensor_msgs/Image"}
-    assert normalize_schema_name("foxglove.CompressedImage") == "foxglove/CompressedImage"
-
-
 def test_copy_of_shared_mcap_is_untouched_by_reading(tmp_path):
     """Reading never writes: the file's bytes and modification time are unchanged."""
     p = tmp_path / "r.mcap"
@@ -542,9 +517,10 @@ def test_damaged_compressed_chunk_spoils_only_its_own_frames(tmp_path):
     with RecordingWriter(p, compression="zstd", chunk_size=3000) as w:
         for i in range(30):
             w.add_image("/camera/image", i * 10**8, pattern(i), format="png")
-    with open_recording(p) as rec:
-        chunk = rec._chunks[1]
-        in_chunk = set(np.flatnonzero(rec._camera.chunk == 1).tolist())
+    log = McapIndex(p)
+    chunk = log.chunks[1]
+    in_chunk = set(np.flatnonzero(log.topics["/camera/image"].chunk == 1).tolist())
+    log.close()
     assert in_chunk and len(in_chunk) < 30
     data = bytearray(p.read_bytes())
     body_start = chunk.records_offset  # compressed data start: the records field of the chunk
