@@ -21,7 +21,9 @@ Steers a Car", Analysis section). Everything here works on the camera frame, in 
    from beyond the frame edge) are filled by `fill`: "inpaint" (default, OpenCV Telea inpainting
    of exactly those pixels from the pixels around them, radius 3, restricted to the ROI that the
    network sees), "original" (the pixel the frame had there before the shift, which leaves a ghost
-   of a moved object), or "black".
+   of a moved object), or "black". Inpainting is the default because the ghost biases the test:
+   on a planted model that steers by one object's centroid (tests/test_shift.py), every method
+   scores class1_rel = 1.00 with "inpaint" or "black" but 0.91 with "original".
 6. Every shifted frame goes through the same preprocessing as inference, and all of them (three
    curves x all shifts) are run through the model in one batch.
 
@@ -43,6 +45,8 @@ import torch
 from torch import nn
 
 from pilotnet.preprocess import (
+    INPUT_HEIGHT,
+    INPUT_WIDTH,
     Roi,
     crop_resize,
     mask_to_frame,
@@ -279,6 +283,19 @@ def _work_window(
     return max(0, x0 - gx), max(0, y0 - gy), min(w, x1 + gx), min(h, y1 + gy)
 
 
+def _given_mask(mask: np.ndarray, roi: Roi, w: int, h: int) -> np.ndarray:
+    """A caller's saliency map as float (H, W) over the frame, zero outside the ROI."""
+    m = np.asarray(mask, np.float32)
+    if m.shape == (h, w):
+        out = np.zeros((h, w), np.float32)
+        x0, y0, x1, y1 = roi.pixels(w, h)
+        out[y0:y1, x0:x1] = m[y0:y1, x0:x1]
+        return out
+    if m.shape == (INPUT_HEIGHT, INPUT_WIDTH):
+        return mask_to_frame(m, roi, w, h)
+    raise ValueError(f"mask must be ({h}, {w}) or ({INPUT_HEIGHT}, {INPUT_WIDTH}), not {m.shape}")
+
+
 def _check_frame(image: np.ndarray) -> None:
     if not (isinstance(image, np.ndarray) and image.ndim == 3 and image.shape[2] == 3):
         raise ValueError(
@@ -300,15 +317,21 @@ def shift_test(
     fill: str = "inpaint",
     axis: str = "x",
     sign: str = "abs",
+    mask: np.ndarray | None = None,
 ) -> ShiftTestResult:
     """Run the shift test on one camera frame (uint8 HxWx3 RGB); see the module docstring.
 
     `roi=None` uses the checkpoint's ROI (`model.roi`, set by `load_model`), else the default ROI.
     `threshold=None` picks the mask value that leaves `salient_share` of the ROI salient.
+    `mask`: test a saliency map from elsewhere instead of computing one with `method` (another
+    library's method, or a ground-truth label image): float (H, W) over the frame or (66, 200)
+    over the network input, higher = more salient; the result's method is then "given".
     """
     _check_frame(image)
     if fill not in FILLS:
         raise ValueError(f"fill must be one of {FILLS}, not {fill!r}")
+    if axis not in AXES:
+        raise ValueError(f"axis must be one of {AXES}, not {axis!r}")
     roi = resolve_roi(model, roi)
     shifts_arr = np.array(list(shifts), dtype=int)
     if shifts_arr.size == 0:
@@ -318,8 +341,14 @@ def shift_test(
     device = next(model.parameters()).device
 
     x = to_network_input(image, roi).to(device)  # (1, 3, 66, 200)
-    sal = compute_saliency(model, x, method, sign)
-    mask_frame = mask_to_frame(sal.mask[0, 0].cpu().numpy(), roi, w, h)  # (H, W)
+    if mask is None:
+        sal = compute_saliency(model, x, method, sign)
+        mask_frame = mask_to_frame(sal.mask[0, 0].cpu().numpy(), roi, w, h)  # (H, W)
+        output = float(sal.output.reshape(-1)[0])
+    else:
+        mask_frame, method = _given_mask(mask, roi, w, h), "given"
+        with torch.no_grad():
+            output = float(model(x).reshape(-1)[0])
     classes = salient_classes(mask_frame, box, threshold, salient_share, dilation_px)
 
     # Only the ROI reaches the network, and a shift of d brings in pixels from at most |d| beyond
@@ -350,7 +379,7 @@ def shift_test(
         salient_mask=classes.salient,
         mask_frame=mask_frame,
         threshold=classes.threshold,
-        output=float(sal.output.reshape(-1)[0]),
+        output=output,
         roi=roi,
         method=method,
         axis=axis,

@@ -255,3 +255,61 @@ def test_bad_input_is_refused():
         shift_test(model, road_frame(60, 100), fill="blur")
     with pytest.raises(ValueError, match="axis"):
         shift_test(model, road_frame(60, 100), axis="z")
+
+
+class RedCentroid(torch.nn.Module):
+    """A planted "steering" model: the column of the red pixels' centroid (V plane above 160).
+
+    It ignores everything but red things, so a shift test whose Class 1 is the red object must
+    give class1_rel = 1 and class2_rel = 0, and one whose Class 1 is anything else the reverse.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.features = torch.nn.Sequential(torch.nn.Conv2d(3, 1, 1), torch.nn.ReLU())
+        with torch.no_grad():
+            self.features[0].weight.copy_(torch.tensor([0.0, 0.0, 1.0]).view(1, 3, 1, 1))
+            self.features[0].bias.fill_(-160.0)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        a = self.features(x)[:, 0]  # (B, 66, 200): redness
+        cols = torch.arange(a.shape[-1], dtype=a.dtype)
+        return ((a.sum(1) * cols).sum(-1) / (a.sum((1, 2)) + 1e-6)).unsqueeze(1)  # (B, 1)
+
+
+def red_object_frame() -> np.ndarray:
+    img = road_frame(120, 200)  # width 200 = the network's: one frame pixel is one input column
+    img[70:85, 120:150] = (200, 30, 30)  # a red object inside the ROI (rows 54..113), off the line
+    return img
+
+
+@pytest.mark.parametrize(
+    "method", ["visualbackprop", "gradient", "gradcam", "integrated_gradients"]
+)
+def test_a_model_that_steers_by_one_object(method):
+    """Every method finds the red object, and the fidelity score says it steers: about 1 and 0."""
+    model = RedCentroid()
+    r = shift_test(
+        model, red_object_frame(), shifts=range(-12, 13, 4), dilation_px=10, method=method
+    )
+    assert r.class1_mask[70:85, 120:150].all()
+    assert math.isclose(r.fidelity.slope_whole, 1.0, rel_tol=0.01)  # the centroid moves with it
+    assert abs(r.fidelity.class1_rel - 1) < 0.02 and abs(r.fidelity.class2_rel) < 0.02
+
+
+def test_a_given_mask_on_the_wrong_object_scores_the_other_way():
+    """mask= tests an outside saliency map: Class 1 on the white line gives about 0 and 1."""
+    frame = red_object_frame()
+    line = (frame == 255).all(axis=2).astype(np.float32)  # (H, W) the white line only
+    r = shift_test(RedCentroid(), frame, shifts=range(-12, 13, 4), dilation_px=3, mask=line)
+    assert r.method == "given"
+    assert not r.class1_mask[70:85, 120:150].any()
+    assert abs(r.fidelity.class1_rel) < 0.02 and abs(r.fidelity.class2_rel - 1) < 0.02
+
+
+def test_original_fill_leaves_a_ghost_that_weakens_class1():
+    """With fill="original" the moved object also stays where it was, so class1_rel falls below 1."""
+    r = shift_test(
+        RedCentroid(), red_object_frame(), shifts=range(-12, 13, 4), dilation_px=10, fill="original"
+    )
+    assert 0.5 < r.fidelity.class1_rel < 0.95
