@@ -250,7 +250,7 @@ class SteeringSource:
 
     def describe(self) -> str:
         s = f"{self.topic} ({self.schema}): {self.quantity}"
-        if self.unit != "1/m" or not self.quantity.startswith("inverse"):
+        if not self.quantity.startswith("inverse"):
             s += " -> inverse turning radius (1/m)"
         if self.vehicle is not None:
             s += f" via {self.vehicle.describe()}"
@@ -466,13 +466,13 @@ class Recording:
         self.steering_topic = chosen
         self._steering_idx = self.topics[chosen] if chosen else None
         self.steering_source: SteeringSource | None = None
+        self.vehicle = self._vehicle(vehicle, wheelbase_m, steering_ratio)
         if chosen is None:
             return
         kind = self._steering_kind(chosen) or (
             "json" if self.topics[chosen].message_encoding == "json" else "float"
         )
         self._steering_kind_chosen = kind
-        self.vehicle = self._vehicle(vehicle, wheelbase_m, steering_ratio)
         schema = self.topics[chosen].schema_name or "no schema"
         assumptions: list[str] = []
         if kind == "pilotnet":
@@ -668,18 +668,18 @@ class Recording:
         self, start: int = 0, stop: int | None = None, step: int = 1, skip_corrupt: bool = False
     ) -> Iterator[Frame]:
         """Frames in time order; with `skip_corrupt`, damaged frames are left out with a warning."""
-        steering = self.steering if self.steering_topic else None
-        skipped = 0
-        for i in range(start, len(self) if stop is None else min(stop, len(self)), step):
+        stop = len(self) if stop is None else min(stop, len(self))
+        steering = self.steering_range(start, stop) if self.steering_topic else None
+        for i in range(start, stop, step):
             try:
                 img = self.image(i)
             except CorruptFrameError as e:
                 if not skip_corrupt:
                     raise
-                skipped += 1
                 self._warn(str(e).split(": ", 1)[-1])
                 continue
-            s = None if steering is None or math.isnan(steering[i]) else float(steering[i])
+            s = steering[i - start] if steering is not None else math.nan
+            s = None if math.isnan(s) else float(s)
             yield Frame(int(self._camera.times_ns[i]), img, s, i)
 
     # --- steering --------------------------------------------------------------------------
@@ -731,6 +731,20 @@ class Recording:
                 t, v = self.steering_samples()
                 self._steering_all = align_steering(self._camera.times_ns, t, v, self._max_gap_ns)
         return self._steering_all
+
+    def steering_range(self, start: int, stop: int) -> np.ndarray:
+        """float64 (stop - start,) steering of frames start..stop-1, reading only the samples
+        around them (the whole-log array when it is already computed)."""
+        start, stop = max(0, start), min(len(self), stop)
+        if stop <= start:
+            return np.zeros(0)
+        if self._steering_all is not None or self._steering_idx is None:
+            return self.steering[start:stop]
+        idx, t = self._steering_idx, self._camera.times_ns[start:stop]
+        j0 = max(0, int(np.searchsorted(idx.times_ns, t[0], side="right")) - 2)
+        j1 = min(len(idx), int(np.searchsorted(idx.times_ns, t[-1], side="right")) + 2)
+        vals = np.array([self._steering_sample(j) for j in range(j0, j1)], np.float64)
+        return align_steering(t, idx.times_ns[j0:j1], vals, self._max_gap_ns)
 
     def steering_at(self, i: int) -> float | None:
         """Steering (1/m) aligned to frame i; reads only the two samples around it."""

@@ -576,3 +576,15 @@ def test_unsupported_raw_encoding_is_an_error_not_a_corrupt_frame(tmp_path):
         rec.image(0)
     assert not isinstance(e.value, CorruptFrameError)
     rec.close()
+
+
+def test_steering_of_a_range_equals_the_whole_array_slice(tmp_path):
+    """steering_range(a, b), which reads only the samples around frames a..b, equals the slice of
+    the whole-log array, and iter_frames over a range gives the same steering."""
+    p = tmp_path / "ros2.mcap"
+    write_ros2(p, n=30, steering_ns=37_000_000)
+    with open_recording(p) as rec:
+        part = rec.steering_range(7, 19)
+        got = [f.steering for f in rec.iter_frames(7, 19)]
+        np.testing.assert_allclose(part, rec.steering[7:19])
+        np.testing.assert_allclose(got, rec.steering[7:19])
