@@ -16,6 +16,7 @@ COMMAND_MODULES = [
     "pilotnet.commands.serve",
     "pilotnet.commands.info",
     "pilotnet.commands.import_",
+    "pilotnet.commands.sim",
     "pilotnet.commands.train",
     "pilotnet.commands.evaluate",
 ]

@@ -17,7 +17,8 @@ from pilotnet.sim.labels import Label
 from pilotnet.sim.world import RoadStyle
 
 MASTER_RES_M = 0.001
-MARGIN_M = 15.0  # table reach beyond the widest view of a row, for offsets and curves
+MARGIN_M = 4.0  # table reach beyond the widest view of a row, for offsets of the car
+CURVE_RADIUS_M = 40.0  # and for the road bending away: the sagitta x^2 / 2R of the sharpest curve
 
 
 @dataclass
@@ -98,49 +99,44 @@ def row_tables(
     reach = float(np.max(rows_x)) * np.tan(half_fov) * 1.15 + MARGIN_M
     d_lo = min(style.right_edge, 0.0) - reach - 1.0
     d_hi = max(style.left_edge, 0.0) + reach + 1.0
-    outs = {}
+    # Sample positions of every row, concatenated: spacing half the row's footprint.
+    w = np.maximum(np.asarray(w_lat, np.float64), 2 * MASTER_RES_M)
+    res = w / 2
+    x = np.asarray(rows_x, np.float64)
+    r = x * np.tan(half_fov) * 1.15 + MARGIN_M + x**2 / (2 * CURVE_RADIUS_M)
+    lo = np.maximum(d_lo + w, min(style.right_edge, 0.0) - r)
+    hi = np.minimum(d_hi - w, max(style.left_edge, 0.0) + r)
+    count = (np.floor((hi - lo) / res) + 1).astype(np.int64)
+    start = np.concatenate([[0], np.cumsum(count)[:-1]])
+    row = np.repeat(np.arange(len(count)), count)  # (n,) row of each sample
+    ds = lo[row] + res[row] * (np.arange(count.sum()) - start[row])
+    half = w[row] / 2
+    tables = {}
     for dashes in (False, True):
         d, val, lab = master_profile(style, colors, d_lo, d_hi, dashes)
+        # integ[k] = integral of the profile from d[0] to d[0] + k * res (exact for the samples).
         integ = np.concatenate(
-            [np.zeros((1, 4)), np.cumsum(val.astype(np.float64), 0) * MASTER_RES_M]
+            [np.zeros((1, 4)), np.cumsum(val, 0, dtype=np.float64) * MASTER_RES_M]
         )
-        edges = np.concatenate([d, [d[-1] + MASTER_RES_M]])
-        outs[dashes] = (edges, integ, d, lab)
-    rgba, rgba_d, labs, labs_d, starts, counts, d0s, invs = [], [], [], [], [], [], [], []
-    total = 0
-    for x, w in zip(rows_x, w_lat, strict=True):
-        w = max(float(w), 2 * MASTER_RES_M)
-        res = w / 2
-        r = x * np.tan(half_fov) * 1.15 + MARGIN_M
-        lo = max(d_lo + w, min(style.right_edge, 0.0) - r)
-        hi = min(d_hi - w, max(style.left_edge, 0.0) + r)
-        ds = lo + res * np.arange(int((hi - lo) / res) + 1)
-        per = {}
-        for dashes, (edges, integ, d, lab) in outs.items():
-            a = np.stack([np.interp(ds - w / 2, edges, integ[:, c]) for c in range(4)], -1)
-            b = np.stack([np.interp(ds + w / 2, edges, integ[:, c]) for c in range(4)], -1)
-            per[dashes] = (
-                _pack((b - a) / w),
-                lab[np.clip(np.rint((ds - d[0]) / MASTER_RES_M).astype(np.int64), 0, len(d) - 1)],
-            )
-        rgba.append(per[False][0])
-        rgba_d.append(per[True][0])
-        labs.append(per[False][1])
-        labs_d.append(per[True][1])
-        starts.append(total)
-        counts.append(len(ds))
-        d0s.append(lo)
-        invs.append(1 / res)
-        total += len(ds)
-    rgba_a, rgba_b = np.concatenate(rgba), np.concatenate(rgba_d)
+
+        def at(x, integ=integ, d0=d[0]):
+            f = np.clip((x - d0) / MASTER_RES_M, 0, len(integ) - 1.000001)
+            i = f.astype(np.int64)
+            frac = (f - i)[:, None]
+            return integ[i] * (1 - frac) + integ[i + 1] * frac  # (n, 4)
+
+        mean = (at(ds + half) - at(ds - half)) / (2 * half)[:, None]
+        k = np.clip(np.rint((ds - d[0]) / MASTER_RES_M).astype(np.int64), 0, len(d) - 1)
+        tables[dashes] = (_pack(mean), lab[k])
+    rgba_a, rgba_b = tables[False][0], tables[True][0]
     return RowTables(
         rgba=rgba_a,
         rgba_dash=rgba_b,
-        label=np.concatenate(labs),
-        label_dash=np.concatenate(labs_d),
+        label=tables[False][1],
+        label_dash=tables[True][1],
         near_dash=rgba_a != rgba_b,
-        start=np.array(starts, np.int64),
-        count=np.array(counts, np.int64),
-        d0=np.array(d0s, np.float32),
-        inv_res=np.array(invs, np.float32),
+        start=start.astype(np.int64),
+        count=count,
+        d0=lo.astype(np.float32),
+        inv_res=(1 / res).astype(np.float32),
     )

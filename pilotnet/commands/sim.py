@@ -1,0 +1,100 @@
+"""`pilotnet sim`: record drives in the road world, list its scenarios, render one frame."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from pilotnet.errors import PilotNetError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "sim", help="the road world: record synthetic drives with ground truth"
+    )
+    sub = p.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
+    rec = sub.add_parser("record", help="drive a scenario and write an MCAP recording")
+    rec.add_argument("--scenario", required=True, help="a name from `pilotnet sim list`")
+    rec.add_argument("--seconds", type=float, default=20.0, help="length of the drive (default 20)")
+    rec.add_argument("--seed", type=int, default=0, help="world and driver seed (default 0)")
+    rec.add_argument(
+        "--fps", type=float, default=20.0, help="camera frames per second (default 20)"
+    )
+    rec.add_argument(
+        "--jpeg-quality", type=int, default=90, help="camera JPEG quality (default 90)"
+    )
+    rec.add_argument("--out", required=True, type=Path, help="output .mcap file")
+    rec.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    rec.set_defaults(func=_record)
+    ls = sub.add_parser("list", help="the scenarios and what each shows")
+    ls.set_defaults(func=_list)
+    fr = sub.add_parser("frame", help="render one frame (and its labels) of a scenario to PNG")
+    fr.add_argument("--scenario", required=True)
+    fr.add_argument("--seed", type=int, default=0)
+    fr.add_argument("--s", type=float, default=80.0, help="metres along the road (default 80)")
+    fr.add_argument("--offset", type=float, default=0.0, help="metres left of the lane centre")
+    fr.add_argument("--yaw", type=float, default=0.0, help="radians left of the road direction")
+    fr.add_argument("--out", required=True, type=Path, help="PNG; labels go to NAME.labels.png")
+    fr.add_argument("--overwrite", action="store_true")
+    fr.set_defaults(func=_frame)
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def _record(args: argparse.Namespace) -> int:
+    from pilotnet.sim.record import record
+
+    if args.out.exists() and not args.overwrite:
+        raise PilotNetError(f"{args.out}: already exists (pass --overwrite to replace it)")
+    path = record(
+        args.scenario,
+        args.seconds,
+        args.seed,
+        args.out,
+        fps=args.fps,
+        overwrite=args.overwrite,
+        jpeg_quality=args.jpeg_quality,
+        progress=True,
+    )
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
+    return 0
+
+
+def _list(args: argparse.Namespace) -> int:
+    from pilotnet.sim.scenarios import SCENARIOS
+
+    width = max(len(n) for n in SCENARIOS)
+    for name, sc in SCENARIOS.items():
+        print(f"{name:<{width}}  {sc.description}")
+    return 0
+
+
+def _frame(args: argparse.Namespace) -> int:
+    import os
+    import tempfile
+
+    import cv2
+
+    from pilotnet.sim.labels import colorize
+    from pilotnet.sim.render import Renderer
+    from pilotnet.sim.scenarios import make_world
+
+    out: Path = args.out
+    lab_out = out.with_suffix(".labels.png")
+    for p in (out, lab_out):
+        if p.exists() and not args.overwrite:
+            raise PilotNetError(f"{p}: already exists (pass --overwrite to replace it)")
+    if not out.parent.is_dir():
+        raise PilotNetError(f"{out}: folder {out.parent} does not exist")
+    world = make_world(args.scenario, args.seed, args.s + 400.0)
+    res = Renderer(world).render(world.pose(args.s, args.offset, args.yaw), args.s, 0.0)
+    for path, img in ((out, res.image), (lab_out, colorize(res.labels))):
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
+        os.close(fd)
+        try:
+            if not cv2.imwrite(tmp, cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+                raise PilotNetError(f"{path}: could not write the PNG")
+            os.replace(tmp, path)
+        finally:
+            Path(tmp).unlink(missing_ok=True)
+        print(f"wrote {path}")
+    return 0
