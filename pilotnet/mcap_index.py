@@ -160,18 +160,17 @@ class _IndexBuilder:
             t = np.concatenate([r[1] for r in rows])
             o = np.concatenate([r[2] for r in rows])
             c = np.concatenate([r[3] for r in rows])
-            # Log-time order; ties keep file order (chunk, then offset).
-            order = np.lexsort((o, c, t))
-            cid = rows[0][0]
-            ch = channels[cid]
+            dc, do = np.diff(c), np.diff(o)
+            in_file_order = bool(np.all((dc > 0) | ((dc == 0) & (do > 0))))
+            if not (in_file_order and bool(np.all(np.diff(t) >= 0))):
+                # Log-time order; ties keep file order (chunk, then offset). Most files are
+                # written in time order already and skip this sort.
+                order = np.lexsort((o, c, t))
+                t, c, o = t[order], c[order], o[order]
+            ch = channels[rows[0][0]]
             schema = schemas.get(ch.schema_id)
             out[topic] = TopicIndex(
-                topic,
-                schema.name if schema else "",
-                ch.message_encoding,
-                t[order],
-                c[order],
-                o[order],
+                topic, schema.name if schema else "", ch.message_encoding, t, c, o
             )
         return out
 
