@@ -270,6 +270,7 @@ def report_figures(
     shifts: Iterable[int] = DEFAULT_SHIFTS,
     dilation_px: int = DEFAULT_DILATION_PX,
     fill: str = "inpaint",
+    axis: str = "x",
     overwrite: bool = False,
 ) -> ReportFiles:
     """Run VisualBackProp and the shift test on one frame and write Figures 3, 4, 7, 8 and the CSV."""
@@ -285,7 +286,7 @@ def report_figures(
                 )
     roi = resolve_roi(model, roi)
     result = shift_test(
-        model, frame, roi, shifts, dilation_px=dilation_px, method=method, fill=fill
+        model, frame, roi, shifts, dilation_px=dilation_px, method=method, fill=fill, axis=axis
     )
     vbp = visual_backprop(model, to_network_input(frame, roi).to(next(model.parameters()).device))
     figures = {

@@ -386,3 +386,27 @@ def shift_test(
         fill=fill,
         dilation_px=int(dilation_px),
     )
+
+
+def compare_methods(
+    model: nn.Module,
+    image: np.ndarray,
+    roi: Roi | None = None,
+    methods: Iterable[str] | None = None,
+    **kwargs,
+) -> dict[str, ShiftTestResult]:
+    """The shift test of one frame for each saliency method (default: all), same settings for all."""
+    from pilotnet.saliency import METHODS
+
+    return {m: shift_test(model, image, roi, method=m, **kwargs) for m in (methods or METHODS)}
+
+
+def fidelity_table(results: dict[str, ShiftTestResult]) -> str:
+    """A plain-text table of each method's fidelity score and how much of the frame is Class 1."""
+    rows = results.items()
+    lines = [f"{'method':<22} {'class1_rel':>10} {'class2_rel':>10} {'Class 1 share':>13}"]
+    for name, r in rows:
+        share = r.class1_mask.mean()
+        f = r.fidelity
+        lines.append(f"{name:<22} {f.class1_rel:>10.3f} {f.class2_rel:>10.3f} {share:>12.1%}")
+    return "\n".join(lines)

@@ -10,6 +10,7 @@ import pytest
 import pilotnet.checkpoint
 import pilotnet.figures
 from pilotnet.cli import main
+from pilotnet.saliency import METHODS
 
 DEMO = Path(__file__).resolve().parents[1] / "static" / "demo_road.jpg"
 
@@ -140,3 +141,28 @@ def test_help_explains_untrained(capsys):
     assert exit_.value.code == 0
     text = " ".join(capsys.readouterr().out.split())
     assert "'untrained' = a randomly initialised PilotNet (seed 0) with the default ROI" in text
+
+
+def test_compare_prints_every_methods_score(tmp_path, small_jpeg, capsys):
+    """--compare adds a fidelity table with one row per saliency method."""
+    code, out, err = run(
+        [
+            "saliency",
+            str(small_jpeg),
+            "--model",
+            "untrained",
+            "--out",
+            str(tmp_path),
+            "--format",
+            "png",
+            "--max-shift",
+            "4",
+            "--step",
+            "4",
+            "--compare",
+        ],
+        capsys,
+    )
+    assert code == 0, err
+    table = out[out.index("fidelity by method") :].splitlines()[2:6]
+    assert [row.split()[0] for row in table] == list(METHODS)

@@ -13,7 +13,9 @@ from pilotnet.model import PilotNet
 from pilotnet.preprocess import Roi, to_network_input
 from pilotnet.shift import (
     Fidelity,
+    compare_methods,
     fidelity,
+    fidelity_table,
     salient_classes,
     shift_region,
     shift_test,
@@ -313,3 +315,21 @@ def test_original_fill_leaves_a_ghost_that_weakens_class1():
         RedCentroid(), red_object_frame(), shifts=range(-12, 13, 4), dilation_px=10, fill="original"
     )
     assert 0.5 < r.fidelity.class1_rel < 0.95
+
+
+def test_compare_methods_and_its_table():
+    """compare_methods runs each method with the same settings; the table has a row per method."""
+    results = compare_methods(
+        RedCentroid(),
+        red_object_frame(),
+        None,
+        ["gradient", "visualbackprop"],
+        shifts=[-4, 0, 4],
+        dilation_px=10,
+    )
+    assert list(results) == ["gradient", "visualbackprop"]
+    assert all(r.method == m for m, r in results.items())
+    lines = fidelity_table(results).splitlines()
+    assert lines[0].split() == ["method", "class1_rel", "class2_rel", "Class", "1", "share"]
+    assert lines[1].split()[:3] == ["gradient", "1.000", "0.000"]
+    assert len(lines) == 3

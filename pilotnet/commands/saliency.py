@@ -55,6 +55,11 @@ def register(subparsers) -> None:
     p.add_argument(
         "--dilation", type=int, default=DEFAULT_DILATION_PX, help="Class 1 dilation in frame pixels"
     )
+    p.add_argument(
+        "--compare",
+        action="store_true",
+        help="also run the shift test with every saliency method and print their fidelity scores",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace existing figure files")
     p.set_defaults(func=run)
 
@@ -117,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
         shifts=shifts,
         dilation_px=args.dilation,
         fill=args.fill,
+        axis=args.axis,
         overwrite=args.overwrite,
     )
     r, f = report.result, report.result.fidelity
@@ -131,5 +137,18 @@ def run(args: argparse.Namespace) -> int:
         f"shift test ({r.method}, {len(r.shifts)} shifts along {r.axis}, fill {r.fill}): "
         f"Class 1 slope {f.class1_rel:.3f}x, Class 2 slope {f.class2_rel:.3f}x the whole image's"
     )
+    if args.compare:
+        from pilotnet.shift import compare_methods, fidelity_table
+
+        others = [m for m in METHODS if m != r.method]
+        results = {r.method: r}
+        results.update(
+            compare_methods(
+                model, frame, r.roi, others, shifts=shifts, dilation_px=args.dilation,
+                fill=args.fill, axis=args.axis,
+            )
+        )
+        print("fidelity by method (slope relative to the whole image's; paper: Class 1 ~1, Class 2 ~0):")
+        print(fidelity_table(results))
     print(f"wrote {len(report.paths)} files to {out}/")
     return 0
