@@ -588,3 +588,45 @@ def test_steering_of_a_range_equals_the_whole_array_slice(tmp_path):
         got = [f.steering for f in rec.iter_frames(7, 19)]
         np.testing.assert_allclose(part, rec.steering[7:19])
         np.testing.assert_allclose(got, rec.steering[7:19])
+
+
+def test_calibration_from_a_ros2_camera_info_topic(tmp_path):
+    """Without metadata, the intrinsics come from the first sensor_msgs/CameraInfo message."""
+    from mcap_dialects import ROS2_COMPRESSED, png
+    from mcap_ros2.writer import Writer
+
+    from pilotnet.mcap_index import BUILTIN_ROS2_MSGDEFS
+
+    header = BUILTIN_ROS2_MSGDEFS["sensor_msgs/CompressedImage"].split("=" * 80 + "\n", 1)[1]
+    info_def = (
+        "std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\nfloat64[] d\n"
+        "float64[9] k\nfloat64[9] r\nfloat64[12] p\n" + "=" * 80 + "\n" + header
+    )
+    p = tmp_path / "info.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f)
+        s_img = w.register_msgdef("sensor_msgs/msg/CompressedImage", ROS2_COMPRESSED)
+        s_info = w.register_msgdef("sensor_msgs/msg/CameraInfo", info_def)
+        hdr = {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": "cam"}
+        k = [400.0, 0.0, 16.0, 0.0, 400.0, 12.0, 0.0, 0.0, 1.0]
+        info = {
+            "header": hdr,
+            "height": 24,
+            "width": 32,
+            "distortion_model": "plumb_bob",
+            "d": [0.1, 0, 0, 0, 0],
+            "k": k,
+            "r": [1.0, 0, 0, 0, 1, 0, 0, 0, 1],
+            "p": k[:3] + [0] + k[3:6] + [0] + k[6:] + [0],
+        }
+        w.write_message("/camera/camera_info", s_info, info, log_time=0)
+        w.write_message(
+            "/camera/image/compressed",
+            s_img,
+            {"header": hdr, "format": "png", "data": png(pattern(0))},
+            log_time=0,
+        )
+        w.finish()
+    with open_recording(p) as rec:
+        cal = rec.calibration
+        assert (cal.width, cal.height) == (32, 24) and cal.K == tuple(k) and cal.D[0] == 0.1
