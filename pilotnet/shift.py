@@ -6,7 +6,8 @@ Steers a Car", Analysis section). Everything here works on the camera frame, in 
 1. Saliency: a mask over the ROI (any method of `pilotnet.saliency`), mapped onto the frame.
 2. Salient pixels: mask above `threshold`. The paper does not give its threshold. By default the
    threshold is the quantile of the mask inside the ROI that leaves `salient_share` = 5% of the ROI
-   above it. A fixed share, not a fixed value, because min-max normalised masks differ in spread
+   above it (when more than that ties at the top value, as in a binary label mask, all the tied
+   pixels). A fixed share, not a fixed value, because min-max normalised masks differ in spread
    between frames and a lot between methods (VisualBackProp's product of five layers is far
    peakier than a gradient map): with a fixed share every frame and every method gets the same
    budget of salient pixels, so their fidelity scores compare like with like. Pass a number to use a
@@ -143,10 +144,16 @@ def salient_classes(
         if threshold is None
         else threshold
     )
-    salient = np.zeros((h, w), bool)
-    salient[y0:y1, x0:x1] = mask_frame[y0:y1, x0:x1] > thr
     if dilation_px < 0:
         raise ValueError(f"dilation_px must be >= 0, not {dilation_px}")
+    inside = mask_frame[y0:y1, x0:x1]
+    above = inside > thr
+    if threshold is None and not above.any() and thr > inside.min():
+        # More than the share ties at the top value (a binary label mask, a saturated map): all
+        # of the tied pixels are salient rather than none of them.
+        above = inside >= thr
+    salient = np.zeros((h, w), bool)
+    salient[y0:y1, x0:x1] = above
     class1 = salient
     if dilation_px > 0 and salient.any():
         class1 = cv2.dilate(salient.astype(np.uint8), disk(int(dilation_px))).astype(bool)

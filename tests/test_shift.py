@@ -333,3 +333,12 @@ def test_compare_methods_and_its_table():
     assert lines[0].split() == ["method", "class1_rel", "class2_rel", "Class", "1", "share"]
     assert lines[1].split()[:3] == ["gradient", "1.000", "0.000"]
     assert len(lines) == 3
+
+
+@pytest.mark.parametrize("share_of_ones", [0.02, 0.2, 0.0])
+def test_default_threshold_on_a_binary_mask(share_of_ones):
+    """A 0/1 label mask: its ones are the salient pixels, whether fewer or more than the share."""
+    mask = np.zeros((40, 50), np.float32)
+    mask.reshape(-1)[: int(round(share_of_ones * mask.size))] = 1.0
+    classes = salient_classes(mask, salient_share=0.05, dilation_px=0)
+    np.testing.assert_array_equal(classes.salient, mask > 0.5)
