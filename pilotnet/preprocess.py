@@ -9,10 +9,13 @@ PIL's "YCbCr" is a different matrix; OpenCV's imread gives BGR: neither is used 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-import torch
+
+if TYPE_CHECKING:  # torch is imported where a tensor is made: reading a log needs no torch
+    import torch
 
 INPUT_HEIGHT, INPUT_WIDTH = 66, 200
 COLOR_SPACE = "YUV (OpenCV COLOR_RGB2YUV, BT.601, 0..255)"
@@ -96,6 +99,8 @@ def crop_resize(frame: np.ndarray, roi: Roi) -> np.ndarray:
 
 def to_network_input(frames: np.ndarray | list[np.ndarray], roi: Roi) -> torch.Tensor:
     """One frame (H, W, 3) or a batch of RGB uint8 frames -> float (B, 3, 66, 200) YUV planes 0..255."""
+    import torch
+
     if isinstance(frames, np.ndarray) and frames.ndim == 3:
         frames = [frames]
     yuv = np.stack([rgb_to_yuv(crop_resize(f, roi)) for f in frames])  # (B, 66, 200, 3)
@@ -104,6 +109,8 @@ def to_network_input(frames: np.ndarray | list[np.ndarray], roi: Roi) -> torch.T
 
 def roi_to_network_input(roi_rgb: np.ndarray) -> torch.Tensor:
     """Already-cropped uint8 (B, 66, 200, 3) or (66, 200, 3) RGB -> float (B, 3, 66, 200) YUV."""
+    import torch
+
     if roi_rgb.ndim == 3:
         roi_rgb = roi_rgb[None]
     yuv = np.stack([rgb_to_yuv(f) for f in roi_rgb])

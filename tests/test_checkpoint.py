@@ -75,3 +75,13 @@ def test_a_failed_save_keeps_the_existing_file(tmp_path, monkeypatch):
         save_checkpoint(path, PilotNet(), Roi())
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["m.pt"]
+
+
+def test_a_saved_checkpoint_has_ordinary_permissions(tmp_path):
+    """The temporary file's 0600 does not leak into the result: others may read a checkpoint."""
+    import os
+
+    path = save_checkpoint(tmp_path / "m.pt", PilotNet(), Roi())
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask
