@@ -30,8 +30,8 @@ NEAR_M = 0.25  # near clipping plane (camera depth, m)
 _SHIFT = 4  # fillPoly fixed-point bits: sub-pixel polygon edges
 _ONE = 1 << _SHIFT
 _COARSE = (10, 16)  # rows, columns between the pixels of the coarse projection grid
-_TEX_CELL_M = 0.06  # ground texture cell
-_TEX_N = 512  # texture size in cells (a power of two: indices wrap with a mask)
+_TEX_CELL_M = 0.025  # ground texture cell
+_TEX_N = 1024  # texture size in cells (a power of two: indices wrap with a mask)
 _DETAIL_M = 70.0  # beyond this, vehicles lose wheels and lights
 _SHADOW_M = 140.0  # beyond this, things cast no shadow
 
@@ -49,13 +49,18 @@ def _coverage(x, lo, hi, w):
     return np.clip((np.minimum(x + 0.5 * w, hi) - np.maximum(x - 0.5 * w, lo)) / w, 0.0, 1.0)
 
 
-def _fractal_noise(rng: np.random.Generator, n: int, octaves=((1, 0.35), (4, 0.35), (32, 0.3))):
-    """A tileable (n, n) float32 noise of zero mean and unit std: blurred white noise at a few scales."""
+def _fractal_noise(rng: np.random.Generator, n: int, octaves=((2, 0.3), (8, 0.35), (64, 0.35))):
+    """A tileable (n, n) float32 noise of zero mean and unit std: smoothed white noise at a few scales.
+
+    Each octave is white noise on a grid of n / cell points, padded periodically and upsampled with
+    cubic interpolation, so the texture wraps without seams.
+    """
     out = np.zeros((n, n), np.float32)
     for cell, amp in octaves:
         m = max(2, n // cell)
-        base = np.tile(rng.standard_normal((m, m)).astype(np.float32), (3, 3))
-        up = cv2.resize(base, (3 * n, 3 * n), interpolation=cv2.INTER_CUBIC)[n : 2 * n, n : 2 * n]
+        base = np.pad(rng.standard_normal((m, m)).astype(np.float32), 2, mode="wrap")
+        up = cv2.resize(base, ((m + 4) * cell, (m + 4) * cell), interpolation=cv2.INTER_CUBIC)
+        up = up[2 * cell : 2 * cell + n, 2 * cell : 2 * cell + n]
         out += amp * up / max(1e-6, float(up.std()))
     return (out - out.mean()) / float(out.std())
 
@@ -139,8 +144,11 @@ class Renderer:
         self._row_d0 = self.tables.d0[:, None]
         self._row_inv = self.tables.inv_res[:, None]
         rng = np.random.default_rng(world.texture_seed)
-        self.texture = _fractal_noise(rng, _TEX_N).ravel()
-        jit = cv2.GaussianBlur(rng.standard_normal((1, _TEX_N)), (0, 0), 8).ravel()
+        # int8 (std 40) keeps the 1024^2 texture at 1 MB: the per-pixel lookup stays in cache.
+        self.texture = (
+            np.clip(np.rint(_fractal_noise(rng, _TEX_N) * 40), -127, 127).astype(np.int8).ravel()
+        )
+        jit = cv2.GaussianBlur(rng.standard_normal((1, _TEX_N >> 2)), (0, 0), 6).ravel()
         self._jitter = (0.1 * jit / jit.std()).astype(np.float32)
         self._treeline = rng.uniform(0, 2 * np.pi, 6), rng.uniform(0.4, 1.0, 6)
         self.sky = self._sky()
@@ -262,7 +270,7 @@ class Renderer:
             half = 0.5 * (st.left_edge - st.right_edge)
             off = d - mid
             near_edge = np.abs(off) > half - 0.8
-            d = np.where(near_edge, d + np.sign(off) * self._jitter[iu >> 3], d)
+            d = np.where(near_edge, d + np.sign(off) * self._jitter[iu >> 2], d)
         k = (d - self._row_d0) * self._row_inv
         k = (
             np.clip(k + 0.5, 0, self._row_max).astype(np.int32) + self._row_start
@@ -291,8 +299,10 @@ class Renderer:
         # Brightness: texture (strength from the table's A byte, fading with distance), shadows, haze.
         iv = (d * np.float32(1 / _TEX_CELL_M)).astype(np.int32) & (_TEX_N - 1)
         tex = self.texture.take(iu * _TEX_N + iv)
-        strength = px[..., 3] * np.float32(TEX_SCALE)
-        bright = self._keep * (1.0 + strength * self._tex_fade * tex + (0.04 * st.wear) * tex)
+        gain = px[..., 3] * (self._tex_fade * np.float32(TEX_SCALE / 40)) + np.float32(
+            0.04 * st.wear / 40
+        )
+        bright = self._keep * (1.0 + gain * tex)
         li = w.lighting
         if li.shadow > 0:
             bright *= 1.0 - shadow * np.float32(li.shadow / 255.0)
@@ -556,19 +566,26 @@ class Renderer:
         cam = self.camera
         r, hgt = th.size[0], th.size[2]
         zc, ry = (hgt - r * 0.85, r * 0.9) if th.kind == "tree" else (hgt * 0.5, hgt * 0.5)
-        pc = (np.array([x, y, zc - cam.mount_height_m])) @ self._cam_rot.T
-        if pc[2] < NEAR_M + r:
+        (ru, rd, rf) = self._cam_rot  # camera axes in the car frame, as rows
+        z = zc - cam.mount_height_m
+        cx_, cy_, cz_ = (float(a[0] * x + a[1] * y + a[2] * z) for a in (ru, rd, rf))
+        if cz_ < NEAR_M + r:
             return
-        u, v = cam.cx + cam.fx * pc[0] / pc[2], cam.cy + cam.fy * pc[1] / pc[2]
-        ax, ay = cam.fx * r / pc[2], cam.fy * ry / pc[2]
+        u, v = cam.cx + cam.fx * cx_ / cz_, cam.cy + cam.fy * cy_ / cz_
+        ax, ay = cam.fx * r / cz_, cam.fy * ry / cz_
         if ax < 0.3 or u + ax < 0 or u - ax > cam.width or v + ay < 0:
             return
-        base = self._shade(th.color)
-        fog = float(self._fog(dist))
-        haze = np.asarray(self.world.lighting.haze, np.float32)
+        li = self.world.lighting
+        base = th.__dict__.get("_shaded")
+        if base is None:
+            base = th.__dict__["_shaded"] = self._shade(th.color).tolist()
+        vis = self.visibility
+        fog = min(1.0, (1 - math.exp(-dist / vis)) / (1 - math.exp(-MAX_DISTANCE_M / vis)))
 
         def tone(k):
-            return np.clip(base * k * (1 - fog) + haze * fog, 0, 255).tolist()
+            return [
+                min(255.0, c * k * (1 - fog) + h * fog) for c, h in zip(base, li.haze, strict=True)
+            ]
 
         centre = (int(round(u * _ONE)), int(round(v * _ONE)))
         axes = (int(round(ax * _ONE)), int(round(ay * _ONE)))
