@@ -181,6 +181,15 @@ def translate(arr: np.ndarray, d: int, axis: str = "x") -> tuple[np.ndarray, np.
     return out, valid
 
 
+def _masked_copy(src: np.ndarray, where: np.ndarray, dst: np.ndarray) -> None:
+    """dst[where] = src[where] in place, for (H, W, 3) uint8 images and a bool (H, W) mask.
+
+    OpenCV's masked copy is about 100x faster here than numpy's boolean indexing or
+    `copyto(where=...)` with a broadcast mask, and this runs six times per shifted frame.
+    """
+    cv2.copyTo(np.ascontiguousarray(src), where.view(np.uint8), dst)
+
+
 def fill_holes(
     composed: np.ndarray,
     holes: np.ndarray,
@@ -191,11 +200,11 @@ def fill_holes(
     """Fill the uncovered pixels of a shifted frame (see the module docstring for the three fills)."""
     out = composed.copy()
     if fill == "original":
-        np.copyto(out, original, where=holes[..., None])
+        _masked_copy(original, holes, out)
     elif fill == "black":
         pass  # `composed` is zero in the holes
     elif fill == "inpaint":
-        np.copyto(out, original, where=holes[..., None])  # outside the window; inside, inpainted
+        _masked_copy(original, holes, out)  # outside the window; inside, inpainted below
         h, w = holes.shape
         x0, y0, x1, y1 = window if window is not None else (0, 0, w, h)
         m = INPAINT_RADIUS + 1  # context around the window so its border is inpainted from outside
@@ -237,10 +246,11 @@ def shift_region(
     moved_mask, _ = translate(moving, d, axis)
     lands = moved_mask & src_in_frame  # where a moved pixel arrives
     fixed = ~moving
+    image = np.ascontiguousarray(image)
     composed = np.zeros_like(image)
     layers = [(fixed, image), (lands, moved)] if moving_on_top else [(lands, moved), (fixed, image)]
-    for where, src in layers:  # bottom layer first; copyto with `where` avoids fancy indexing
-        np.copyto(composed, src, where=where[..., None])
+    for where, src in layers:  # bottom layer first
+        _masked_copy(src, where, composed)
     holes = ~(lands | fixed)
     return fill_holes(composed, holes, image, fill, window)
 
