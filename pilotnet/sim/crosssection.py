@@ -60,6 +60,11 @@ def master_profile(style: RoadStyle, colors: dict, d_lo: float, d_hi: float, das
             paint(le + ew, le + ew + sw, colors["sidewalk"], 0.05)
         paint(re - ew, re, edge_col, tex, Label.ROAD_EDGE)
         paint(le, le + ew, edge_col, tex, Label.ROAD_EDGE)
+        if style.edge == "curb":
+            # The curb's vertical face, seen nearly edge-on: a thin darker line on the road side.
+            face = np.asarray(edge_col, np.float32) * 0.6
+            paint(re - 0.05, re, face, 0.02, Label.ROAD_EDGE)
+            paint(le, le + 0.05, face, 0.02, Label.ROAD_EDGE)
     paint(re, le, colors["asphalt"], 0.06, Label.ROAD)
     if style.edge == "grass":
         # Labelled band where asphalt meets grass; colours stay as painted.

@@ -205,6 +205,7 @@ class Renderer:
         if labels:
             lab = np.full((H, W), int(Label.SKY), np.uint8)
             lab[int(math.ceil(cam.horizon_row())) :] = int(Label.OTHER)
+        self._draw_sun(img, pose.yaw)
         self._draw_treeline(img, lab, pose.yaw)
         scene = self._scene(pose, s_car, t)
         shadow = np.zeros((H - r0, W), np.uint8)
@@ -338,6 +339,35 @@ class Renderer:
             block[hit] = np.rint(a).astype(np.uint8).view(np.uint32).ravel()
             if lab is not None:
                 lab[sl][hit] = np.where(cov[hit] > 0.5, int(Label.CROSSWALK), lab[sl][hit])
+
+    def _draw_sun(self, img: np.ndarray, yaw: float) -> None:
+        """The sun's disc and glow where it stands in view (low suns at dusk); labelled sky."""
+        cam, li = self.camera, self.world.lighting
+        if li.name == "overcast":
+            return
+        rel = (li.sun_azimuth - yaw + math.pi) % (2 * math.pi) - math.pi  # left of the heading
+        if abs(rel) > math.radians(cam.hfov_deg) / 2 + 0.2:
+            return
+        u = cam.cx - cam.fx * math.tan(rel)
+        v = cam.horizon_row() - cam.fy * math.tan(li.sun_elevation) / math.cos(rel)
+        if v < -40 or v > self.row0:
+            return
+        r = cam.fx * math.radians(0.6)
+        # The glow, on a patch around the sun only: blurring the whole frame would cost a lot.
+        half = int(6 * r + 9 * r) + 1
+        x0, y0 = int(u) - half, int(v) - half
+        patch = np.zeros((2 * half, 2 * half, 3), np.uint8)
+        pc = (int(round((u - x0) * _ONE)), int(round((v - y0) * _ONE)))
+        cv2.circle(patch, pc, int(6 * r * _ONE), (60, 50, 30), -1, cv2.LINE_AA, _SHIFT)
+        cv2.circle(patch, pc, int(3 * r * _ONE), (70, 60, 40), -1, cv2.LINE_AA, _SHIFT)
+        patch = cv2.GaussianBlur(patch, (0, 0), 3 * r)
+        H, W = img.shape[:2]
+        ix0, iy0, ix1, iy1 = max(0, x0), max(0, y0), min(W, x0 + 2 * half), min(H, y0 + 2 * half)
+        if ix1 > ix0 and iy1 > iy0:
+            view = img[iy0:iy1, ix0:ix1]
+            cv2.add(view, patch[iy0 - y0 : iy1 - y0, ix0 - x0 : ix1 - x0], dst=view)
+        centre = (int(round(u * _ONE)), int(round(v * _ONE)))
+        cv2.circle(img, centre, int(r * _ONE), (255, 250, 225), -1, cv2.LINE_AA, _SHIFT)
 
     def _draw_treeline(self, img: np.ndarray, lab: np.ndarray | None, yaw: float) -> None:
         """A distant tree line on the horizon that turns with the car (1 to 2.5 degrees high)."""
