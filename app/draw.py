@@ -42,6 +42,14 @@ def text(
     cv2.putText(img, s, org, FONT, scale, color, thickness, cv2.LINE_AA)
 
 
+def tag(img: np.ndarray, s: str, org: tuple[int, int], scale: float = 0.45, color=TEXT) -> None:
+    """Text on a dark box, readable over any image."""
+    (w, h), base = cv2.getTextSize(s, FONT, scale, 1)
+    x, y = org
+    cv2.rectangle(img, (x - 3, y - h - 3), (x + w + 3, y + base), (0, 0, 0), -1)
+    text(img, s, org, scale, color)
+
+
 def text_width(s: str, scale: float = 0.55, thickness: int = 1) -> int:
     return cv2.getTextSize(s, FONT, scale, thickness)[0][0]
 
@@ -109,7 +117,7 @@ def line_plot(
     """
     w, h = size
     img = canvas(h, w, (250, 250, 250))
-    left, right, top, bottom = 64, 12, 26, 36
+    left, right, top, bottom = 84, 12, 26, 36
     pw, ph = w - left - right, h - top - bottom
     x = np.asarray(x, np.float64)
     ys = [np.asarray(c[0], np.float64) for c in curves]
@@ -131,9 +139,13 @@ def line_plot(
 
     axis = (60, 60, 60)
     grid = (222, 222, 222)
+    # Enough decimals that neighbouring ticks differ (an untrained net's curves are nearly flat).
+    span = (y_hi - pad) - (y_lo + pad)
+    decimals = int(np.clip(2 - np.floor(np.log10(max(span / 4, 1e-12))), 2, 8))
     for t in np.linspace(y_lo + pad, y_hi - pad, 5):
         cv2.line(img, (left, py(t)), (left + pw, py(t)), grid, 1)
-        text(img, f"{t:+.4f}", (4, py(t) + 4), 0.38, axis)
+        label = f"{t:+.{decimals}f}"
+        text(img, label, (left - 4 - text_width(label, 0.36), py(t) + 4), 0.36, axis)
     for t in np.linspace(x_lo, x_hi, 9):
         cv2.line(img, (px(t), top), (px(t), top + ph), grid, 1)
         label = f"{t:.0f}"

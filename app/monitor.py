@@ -205,7 +205,7 @@ def compose_layers(a: FrameAnalysis, step: int, width: int = WIDTH) -> np.ndarra
             left = (left * 0.35).astype(np.uint8)
         name = LAYER_NAMES[level] if level < len(LAYER_NAMES) else f"conv{level + 1}"
         tag = f"{name} {avg.shape[0]}x{avg.shape[1]}"
-        draw.text(left, tag, (6, min(hh - 4, 16)), 0.45, (255, 80, 80))
+        draw.tag(left, tag, (6, min(hh - 4, 16)), 0.45, (255, 210, 90))
         rows.append(draw.canvas(4, width))
         rows.append(np.concatenate([left, draw.canvas(hh, gap), right], axis=1))
     final_h = int(round(cw * 66 / 200))

@@ -9,6 +9,7 @@ always ends on the final value (see docs/browser-testing.md for the measurements
 from __future__ import annotations
 
 import dataclasses
+import tempfile
 import threading
 import time
 import traceback
@@ -22,6 +23,14 @@ import viser
 from app import assets, monitor
 from app.analysis import DEFAULT_METHOD, Analyzer, FrameAnalysis, saliency_methods
 from app.catalog import RecordingInfo, build_catalog, read_sidecar_roi, write_sidecar_roi
+from app.export import (
+    analysed_name,
+    export_analysed,
+    export_video,
+    figure_bytes,
+    png_bytes,
+    video_name,
+)
 from app.geometry import GroundCamera
 from app.monitor import FrameInfo
 from app.scene import RoadScene
@@ -29,6 +38,14 @@ from app.shiftview import CurveRequest, CurveWorker, class1_of, predict_roi, tes
 from pilotnet.errors import PilotNetError
 from pilotnet.preprocess import Roi
 
+FIGURE_LABELS = {
+    "Mask creation (Fig. 3)": "mask_creation",
+    "Salient objects (Fig. 4)": "salient_objects",
+    "ROI panels (Fig. 7)": "roi_panels",
+    "Steering vs shift (Fig. 8)": "steering_vs_shift",
+    "Shift data (CSV)": "shift_csv",
+    "All of them (zip)": "all",
+}
 MAX_PUSH_HZ = 40.0  # the browser shows ~30 images/s; more only builds a queue
 JPEG_QUALITY = 85
 
@@ -154,6 +171,7 @@ class ClientSession:
         self.curves = CurveWorker(explorer.model, self._dirty.set)
         self._quiet = False  # set while the worker moves a slider itself (playback)
         self._next_tick = 0.0
+        self._export_thread: threading.Thread | None = None
         self._build_gui()
         self.scene = RoadScene(client)
 
@@ -229,6 +247,21 @@ class ClientSession:
             self.gui_roi_save = gui.add_button("Save ROI next to the log")
         with gui.add_folder("Export"):
             self.gui_export = gui.add_button("Export figure", icon=viser.Icon.PHOTO)
+            self.gui_fig_kind = gui.add_dropdown(
+                "Paper figure", tuple(FIGURE_LABELS), initial_value=next(iter(FIGURE_LABELS))
+            )
+            self.gui_fig_format = gui.add_dropdown(
+                "Format", ("png", "svg", "pdf"), initial_value="png"
+            )
+            self.gui_fig_export = gui.add_button("Export paper figure", icon=viser.Icon.CHART_LINE)
+            self.gui_range = gui.add_multi_slider(
+                "Frames", min=0, max=max(1, n - 1), step=1, initial_value=(0, max(1, n - 1))
+            )
+            self.gui_video = gui.add_button("Export video (MP4)", icon=viser.Icon.MOVIE)
+            self.gui_analysed = gui.add_button(
+                "Export analysed log (MCAP)", icon=viser.Icon.DATABASE
+            )
+            self.gui_progress = gui.add_progress_bar(0.0, visible=False)
         with gui.add_folder("Help", expand_by_default=False):
             gui.add_markdown(assets.help_html())
             if self.explorer.model_label:
@@ -248,6 +281,7 @@ class ClientSession:
             )
         self.panel.dock_left()
         self.panel.set_width(monitor.WIDTH + 40)
+        gui.main_panel.dock_right()  # the 3D view gets the middle, between monitor and controls
         self._wire_callbacks()
 
     def _recordings_table(self) -> str:
@@ -283,6 +317,9 @@ class ClientSession:
         self.gui_steps.on_click(lambda event: self._step(str(event.target.value)))
         self.gui_roi_save.on_click(lambda event: self._save_roi(event.client))
         self.gui_export.on_click(lambda event: self._export_figure(event.client))
+        self.gui_fig_export.on_click(lambda event: self._export_paper_figure(event.client))
+        self.gui_video.on_click(lambda event: self._start_export("video"))
+        self.gui_analysed.on_click(lambda event: self._start_export("analysed"))
 
     def _toggle_auto(self) -> None:
         self.gui_threshold.disabled = bool(self.gui_auto.value)
@@ -315,6 +352,8 @@ class ClientSession:
             self.gui_play.value = False
             self.gui_frame.max = max(1, info.frames - 1)
             self.gui_frame.value = 0
+            self.gui_range.max = max(1, info.frames - 1)
+            self.gui_range.value = (0, max(1, info.frames - 1))
         finally:
             self._quiet = False
 
@@ -365,11 +404,98 @@ class ClientSession:
                 "Nothing to export yet", "The monitor has not rendered.", auto_close_seconds=4
             )
             return
-        from app.export import png_bytes
-
         target.send_file_download(
             self.export_name("monitor", "png"), png_bytes(img), save_immediately=True
         )
+
+    def _export_paper_figure(self, client: viser.ClientHandle | None) -> None:
+        target = client or self.client
+        a, s = self.rendered.analysis, self.rendered.state
+        if a is None or s is None:
+            target.add_notification(
+                "Nothing to export yet", "The monitor has not rendered.", auto_close_seconds=4
+            )
+            return
+        kind = FIGURE_LABELS[str(self.gui_fig_kind.value)]
+        fmt = str(self.gui_fig_format.value)
+        threshold = None if s.auto_threshold else s.threshold
+        res = self.curves.get(CurveRequest(self._analysis_key, threshold, s.dilation_px))
+        note = target.add_notification(
+            "Exporting", f"{kind} as {fmt} ...", loading=True, with_close_button=False
+        )
+        try:
+            data, ext = figure_bytes(
+                kind, fmt, self.curves.model, a, res if not isinstance(res, str) else None
+            )
+        except Exception as e:
+            note.remove()
+            target.add_notification("Export failed", f"{type(e).__name__}: {e}", color="red")
+            return
+        note.remove()
+        target.send_file_download(self.export_name(kind, ext), data, save_immediately=True)
+
+    def _start_export(self, kind: str) -> None:
+        """Video or analysed log over the frame range, in a thread, with the progress bar."""
+        if self._export_thread is not None and self._export_thread.is_alive():
+            self.client.add_notification(
+                "Export running", "Wait for the current export.", auto_close_seconds=4
+            )
+            return
+        info = self._info()
+        if info is None or info.error:
+            self.client.add_notification(
+                "Nothing to export", "Open a readable recording first.", auto_close_seconds=4
+            )
+            return
+        lo, hi = (int(v) for v in self.gui_range.value)
+        hi = min(hi, info.frames - 1)
+        method = self.snapshot().method
+        self._export_thread = threading.Thread(
+            target=self._run_export, args=(kind, info, lo, hi, method), daemon=True
+        )
+        self._export_thread.start()
+
+    def _run_export(self, kind: str, info: RecordingInfo, lo: int, hi: int, method: str) -> None:
+        bar = self.gui_progress
+        bar.value, bar.visible, bar.animated = 0.0, True, True
+
+        def progress(done: int, total: int) -> None:
+            bar.value = 100.0 * done / max(1, total)
+
+        try:
+            with tempfile.TemporaryDirectory(prefix="pilotnet-export-") as tmp:
+                if kind == "video":
+                    name = video_name(info.name, lo, hi, method)
+                    path = export_video(
+                        info.path,
+                        Path(tmp) / name,
+                        self.curves.model,
+                        lo,
+                        hi,
+                        method,
+                        progress=progress,
+                    )
+                else:
+                    name = analysed_name(info.name, lo, hi, method)
+                    path = export_analysed(
+                        info.path,
+                        Path(tmp) / name,
+                        self.curves.model,
+                        lo,
+                        hi,
+                        method,
+                        progress=progress,
+                    )
+                data = path.read_bytes()
+            self.client.send_file_download(name, data, save_immediately=True)
+            self.client.add_notification(
+                "Export done", f"{name} ({len(data) / 1e6:.1f} MB)", auto_close_seconds=6
+            )
+        except Exception as e:  # reported to the user; the temporary folder is already gone
+            traceback.print_exc()
+            self.client.add_notification("Export failed", f"{type(e).__name__}: {e}", color="red")
+        finally:
+            bar.visible = False
 
     # ---- worker ------------------------------------------------------------------------------
     def start(self) -> None:

@@ -89,6 +89,9 @@ def predict_roi(model: torch.nn.Module, roi_rgb: np.ndarray) -> float:
         return float(model(to_network_input(roi_rgb, Roi(0, 0, 1, 1)))[0, 0])
 
 
+DEBOUNCE_S = 0.4
+
+
 class CurveWorker:
     """Computes `shift_test` for the latest request in a background thread (own model copy)."""
 
@@ -125,6 +128,12 @@ class CurveWorker:
             self._wake.clear()
             if self._closed:
                 return
+            # Debounce: while the user scrubs, each frame's request replaces the last; start only
+            # once the request has stayed the same for DEBOUNCE_S, so scrubbing keeps the CPU.
+            while self._wake.wait(DEBOUNCE_S):
+                self._wake.clear()
+                if self._closed:
+                    return
             with self._lock:
                 job, self._pending = self._pending, None
             if job is None:

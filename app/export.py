@@ -1,0 +1,300 @@
+"""Exports for reports: the monitor as PNG, the paper's figures, an MP4 of the monitor, an analysed log.
+
+Used by the GUI's export buttons and by `pilotnet export` alike. Files are written under a
+temporary name in the target folder and renamed when complete, so a failure never leaves a partial
+file; an existing file is replaced only when asked. File names say recording, frame(s) and method.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import tempfile
+import zipfile
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from app import monitor
+from app.analysis import DEFAULT_METHOD, Analyzer, FrameAnalysis
+from app.catalog import read_sidecar_roi
+from app.geometry import GroundCamera
+from app.monitor import FrameInfo
+from pilotnet.errors import PilotNetError
+from pilotnet.preprocess import Roi
+
+Progress = Callable[[int, int], None]  # (done, total)
+FIGURE_KINDS = (
+    "mask_creation",
+    "salient_objects",
+    "roi_panels",
+    "steering_vs_shift",
+    "shift_csv",
+    "all",
+)
+
+
+def png_bytes(img: np.ndarray) -> bytes:
+    """uint8 RGB (H, W, 3) -> PNG file bytes."""
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise ValueError(f"could not encode a {img.shape} image as PNG")
+    return buf.tobytes()
+
+
+def stem_of(recording: str | os.PathLike) -> str:
+    return Path(recording).name.removesuffix(".mcap")
+
+
+def figure_name(recording: str, frame: int, method: str, kind: str, ext: str) -> str:
+    return f"{stem_of(recording)}_frame{frame:05d}_{method}_{kind}.{ext}"
+
+
+def video_name(recording: str, start: int, end: int, method: str) -> str:
+    return f"{stem_of(recording)}_frames{start:05d}-{end:05d}_{method}_monitor.mp4"
+
+
+def analysed_name(recording: str, start: int, end: int, method: str) -> str:
+    return f"{stem_of(recording)}_frames{start:05d}-{end:05d}_{method}_analysed.mcap"
+
+
+def _check_target(path: Path, overwrite: bool) -> None:
+    if path.exists() and not overwrite:
+        raise PilotNetError(f"{path}: already exists; pass --overwrite to replace it")
+    if not path.parent.is_dir():
+        raise PilotNetError(f"{path}: folder {path.parent} does not exist")
+
+
+def _temp_next_to(path: Path) -> Path:
+    # Keep the real suffix last: OpenCV picks the container from it.
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent
+    )
+    os.close(fd)
+    return Path(tmp)
+
+
+def recording_roi(rec, path: Path, model: torch.nn.Module) -> Roi:
+    """The ROI the explorer uses for a log: the log's own, else its sidecar, else the model's."""
+    return rec.roi or read_sidecar_roi(path) or getattr(model, "roi", None) or Roi()
+
+
+def frame_range(n: int, start: int, end: int | None) -> range:
+    """Frames start..end inclusive, checked against the log's length."""
+    end = n - 1 if end is None else end
+    if not (0 <= start <= end < n):
+        raise PilotNetError(f"frame range {start}..{end} is outside the log's frames 0..{n - 1}")
+    return range(start, end + 1)
+
+
+def monitor_frame(rec, i: int, analyzer: Analyzer, roi: Roi, method: str, name: str) -> np.ndarray:
+    """The monitor image of frame i, or a placeholder saying why the frame cannot be shown."""
+    try:
+        frame = rec[i]
+    except PilotNetError as e:
+        return monitor.placeholder(f"frame {i}: {e}", (monitor.WIDTH, 836))
+    a = analyzer.analyse(frame.image, roi, method)
+    h, w = a.frame.shape[:2]
+    camera = GroundCamera.from_recording(rec, w, h)
+    t_s = (frame.timestamp_ns - int(rec.timestamps_ns[0])) / 1e9
+    info = FrameInfo(name, i, len(rec), t_s, frame.steering, camera.assumed)
+    return monitor.compose_monitor(a, camera, info)
+
+
+def export_video(
+    recording: str | os.PathLike,
+    out: str | os.PathLike,
+    model: torch.nn.Module,
+    start: int = 0,
+    end: int | None = None,
+    method: str = DEFAULT_METHOD,
+    fps: float | None = None,
+    overwrite: bool = False,
+    progress: Progress | None = None,
+) -> Path:
+    """An MP4 (MPEG-4 Part 2, OpenCV's built-in encoder) of the monitor over frames start..end."""
+    from pilotnet.recordings import open_recording
+
+    out = Path(out)
+    _check_target(out, overwrite)
+    with open_recording(recording) as rec:
+        frames = frame_range(len(rec), start, end)
+        roi = recording_roi(rec, Path(recording), model)
+        analyzer = Analyzer(model)
+        rate = fps or rec.fps or 10.0
+        tmp = _temp_next_to(out)
+        writer = None
+        try:
+            size = None
+            for k, i in enumerate(frames):
+                img = monitor_frame(rec, i, analyzer, roi, method, Path(recording).name)
+                if writer is None:
+                    size = (img.shape[1], img.shape[0])
+                    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), rate, size)
+                    if not writer.isOpened():
+                        raise PilotNetError(f"{out}: OpenCV cannot write MP4 video here")
+                if (img.shape[1], img.shape[0]) != size:
+                    img = cv2.resize(img, size)  # a placeholder may differ in height
+                writer.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+                if progress:
+                    progress(k + 1, len(frames))
+            writer.release()
+            writer = None
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, out)
+        except BaseException:
+            if writer is not None:
+                writer.release()
+            tmp.unlink(missing_ok=True)
+            raise
+    return out
+
+
+# Extra topics of an analysed log: what Foxglove shows beside the camera.
+PREDICTED_TOPIC = "/pilotnet/predicted_steering"
+MASK_TOPIC = "/pilotnet/saliency_mask"
+SALIENT_TOPIC = "/pilotnet/salient_objects"
+
+
+def export_analysed(
+    recording: str | os.PathLike,
+    out: str | os.PathLike,
+    model: torch.nn.Module,
+    start: int = 0,
+    end: int | None = None,
+    method: str = DEFAULT_METHOD,
+    overwrite: bool = False,
+    progress: Progress | None = None,
+) -> Path:
+    """A copy of the log (frames start..end) with predicted steering and saliency as extra topics.
+
+    Camera frames are re-encoded as JPEG (quality 95); the driver's steering is kept as 1/m. Extra
+    topics: PREDICTED_TOPIC (JSON, 1/m), MASK_TOPIC (mono PNG, 66x200 mask) and SALIENT_TOPIC (the
+    camera frame with the mask lit, JPEG). Corrupt frames are skipped and counted in the metadata.
+    """
+    from pilotnet.recording_writer import RecordingWriter
+    from pilotnet.recordings import open_recording
+
+    out = Path(out)
+    _check_target(out, overwrite)
+    with open_recording(recording) as rec:
+        frames = frame_range(len(rec), start, end)
+        roi = recording_roi(rec, Path(recording), model)
+        analyzer = Analyzer(model)
+        try:
+            calibration = rec.calibration
+        except Exception:
+            calibration = None
+        skipped = 0
+        with RecordingWriter(
+            out,
+            overwrite=overwrite,
+            roi=roi,
+            calibration=calibration,
+            source=f"pilotnet export analysed: {Path(recording).name} frames {frames[0]}..{frames[-1]}",
+            jpeg_quality=95,
+        ) as w:
+            for k, i in enumerate(frames):
+                try:
+                    frame = rec[i]
+                except PilotNetError:
+                    skipped += 1
+                    continue
+                a: FrameAnalysis = analyzer.analyse(frame.image, roi, method)
+                t = int(frame.timestamp_ns)
+                w.add_frame(t, frame.image, steering=frame.steering)
+                w.add_json(
+                    PREDICTED_TOPIC,
+                    t,
+                    {
+                        "inverse_turning_radius": a.prediction,
+                        "unit": "1/m, positive left",
+                        "method": method,
+                    },
+                )
+                w.add_image(MASK_TOPIC, t, a.mask, format="png")
+                w.add_image(
+                    SALIENT_TOPIC,
+                    t,
+                    monitor.draw.overlay_mask(a.frame, a.mask_frame),
+                    format="jpeg",
+                )
+                if progress:
+                    progress(k + 1, len(frames))
+            w.add_metadata(
+                "pilotnet_analysis",
+                {
+                    "method": method,
+                    "frames": str(len(frames) - skipped),
+                    "skipped_corrupt": str(skipped),
+                },
+            )
+    return out
+
+
+def figure_bytes(
+    kind: str,
+    fmt: str,
+    model: torch.nn.Module,
+    a: FrameAnalysis,
+    shift_result=None,
+) -> tuple[bytes, str]:
+    """One paper figure of the analysed frame as file bytes, with its extension.
+
+    kind: one of FIGURE_KINDS ("all" gives a zip of the four figures and the CSV). The shift test
+    is run when no `shift_result` is passed.
+    """
+    from pilotnet import figures
+    from pilotnet.shift import shift_test
+
+    if kind not in FIGURE_KINDS:
+        raise PilotNetError(f"figure must be one of {', '.join(FIGURE_KINDS)}, not {kind!r}")
+    if fmt not in figures.FORMATS:
+        raise PilotNetError(
+            f"figure format must be one of {', '.join(figures.FORMATS)}, not {fmt!r}"
+        )
+    needs_shift = kind in ("roi_panels", "steering_vs_shift", "shift_csv", "all")
+    if needs_shift and shift_result is None:
+        shift_result = shift_test(model, a.frame, a.roi, method=a.method)
+
+    def fig_bytes(k: str) -> bytes:
+        if k == "mask_creation":
+            fig = figures.mask_creation_figure(a.vbp, 0, a.roi_rgb)
+        elif k == "salient_objects":
+            fig = figures.salient_objects_figure(a.frame, a.mask_frame, a.roi, a.method)
+        elif k == "roi_panels":
+            fig = figures.roi_panels_figure(a.frame, shift_result)
+        else:
+            fig = figures.steering_vs_shift_figure(shift_result)
+        buf = io.BytesIO()
+        fig.savefig(buf, format=fmt)
+        return buf.getvalue()
+
+    def csv_bytes() -> bytes:
+        buf = io.StringIO()
+        out = csv.writer(buf)
+        out.writerow([f"shift_{shift_result.axis}_px", "class1", "class2", "whole"])
+        for row in zip(
+            shift_result.shifts,
+            shift_result.class1,
+            shift_result.class2,
+            shift_result.whole,
+            strict=True,
+        ):
+            out.writerow([int(row[0]), *(f"{v:.9g}" for v in row[1:])])
+        return buf.getvalue().encode()
+
+    if kind == "shift_csv":
+        return csv_bytes(), "csv"
+    if kind != "all":
+        return fig_bytes(kind), fmt
+    zbuf = io.BytesIO()
+    with zipfile.ZipFile(zbuf, "w", zipfile.ZIP_DEFLATED) as z:
+        for k, name in figures.NAMES.items():
+            z.writestr(f"{name}.{fmt}", fig_bytes(k))
+        z.writestr(f"{figures.NAMES['steering_vs_shift']}.csv", csv_bytes())
+    return zbuf.getvalue(), "zip"

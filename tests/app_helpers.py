@@ -1,0 +1,55 @@
+"""Shared by the explorer's tests: small real drive logs written by the real writer, and models."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from pilotnet.model import PilotNet
+from pilotnet.preprocess import Roi
+from pilotnet.recording_writer import RecordingWriter
+
+DEMO_ROAD = Path(__file__).resolve().parents[1] / "static" / "demo_road.jpg"
+
+
+def road_frames(n: int) -> list[np.ndarray]:
+    """n distinct 960x540 RGB frames: the bundled road photo panned by 6 px per frame."""
+    base = cv2.cvtColor(cv2.imread(str(DEMO_ROAD)), cv2.COLOR_BGR2RGB)
+    return [np.ascontiguousarray(np.roll(base, 6 * i, axis=1)) for i in range(n)]
+
+
+def write_drive(
+    path: Path, n: int = 12, roi: Roi | None = None, corrupt: set[int] = frozenset()
+) -> Path:
+    """A drive log at 25 fps with steering 0.01*sin; frames in `corrupt` get undecodable bytes."""
+    with RecordingWriter(path, roi=roi, source="test drive") as w:
+        for i, img in enumerate(road_frames(n)):
+            t = int(i * 40e6)
+            if i in corrupt:
+                w.add_frame(t, b"\xff\xd8\xff\xe0" + b"\x00garbage" * 20, steering=0.01)
+            else:
+                w.add_frame(t, img, steering=0.01 * np.sin(i / 3))
+    return path
+
+
+def sensitive_model(seed: int = 0) -> PilotNet:
+    """Seeded random PilotNet whose output moves visibly with the image.
+
+    Random weights give outputs that barely depend on the input (about 1e-5 1/m per frame). The
+    last layer is scaled by 1e4 and its bias set so the first road frame gives 0: image changes
+    then move the steering readout in its printed digits while it stays near straight ahead.
+    """
+    from pilotnet.preprocess import to_network_input
+
+    torch.manual_seed(seed)
+    model = PilotNet().eval()
+    model.roi = Roi()  # type: ignore[attr-defined]
+    with torch.no_grad():
+        model.head[-1].weight.mul_(1e4)
+        model.head[-1].bias.zero_()
+        out = model(to_network_input(road_frames(1)[0], Roi()))
+        model.head[-1].bias.sub_(out[0])
+    return model

@@ -1,0 +1,209 @@
+"""The explorer in a real browser: Playwright drives Debian's headless Chromium against a real server.
+
+One server and one browser for the whole module (a few seconds to start); each test opens its own
+page, which is its own browser tab and so its own session on the server. Server-side values are
+polled until they match (the browser throttles slider messages), never waited for a fixed time.
+"""
+
+from __future__ import annotations
+
+import time
+import urllib.request
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from app_helpers import sensitive_model, write_drive
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+
+playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(
+        not CHROMIUM.exists(), reason="Chromium is missing: apt-get install -y chromium"
+    ),
+]
+
+
+def wait_for(pred, timeout: float = 30.0, what: str = "condition"):
+    """Poll `pred` until it returns something truthy; fail with `what` after `timeout` seconds."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = pred()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def explorer(tmp_path_factory):
+    from app.server import Explorer
+
+    folder = tmp_path_factory.mktemp("logs")
+    write_drive(folder / "a_drive.mcap", n=12)
+    (folder / "b_broken.mcap").write_bytes(b"this is not an MCAP file")
+    ex = Explorer([folder], sensitive_model(), host="127.0.0.1", port=0)
+    yield ex
+    ex.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with playwright_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        yield b
+        b.close()
+
+
+def open_tab(browser, explorer):
+    """A new browser context (a tab of its own) on the explorer, and the server's session for it."""
+    before = set(explorer.sessions)
+    context = browser.new_context(viewport={"width": 1600, "height": 1000}, accept_downloads=True)
+    page = context.new_page()
+    t0 = time.monotonic()
+    page.goto(explorer.url)
+    page.wait_for_function("() => !document.body.innerText.includes('Connecting...')")
+    t1 = time.monotonic()
+    sid = wait_for(lambda: set(explorer.sessions) - before, what="a new session")
+    session = explorer.sessions[next(iter(sid))]
+    wait_for(lambda: session.rendered.renders > 0, what="the first render")
+    print(f"tab open {t1 - t0:.2f} s, first render {time.monotonic() - t1:.2f} s")
+    return page, session
+
+
+def gui_images(page):
+    return page.locator("img[src^='blob:']")
+
+
+def monitor_src(page) -> str:
+    return gui_images(page).first.get_attribute("src")
+
+
+def move_slider(page, label: str, key: str, times: int) -> None:
+    """Focus the slider whose <label> says `label` and press an arrow key."""
+    sid = page.locator("label", has_text=label).first.get_attribute("for")
+    handle = page.locator(f'[id="{sid}"] [role=slider]')
+    handle.focus()
+    for _ in range(times):
+        handle.press(key)
+
+
+def test_monitor_shows_the_camera_frame_with_a_green_roi_rectangle(browser, explorer):
+    """The first GUI image is the monitor: a pure-green rectangle where the ROI lies, after JPEG.
+
+    The screenshot of the whole page is kept as a test artifact (test-artifacts/monitor.png).
+    """
+    page, session = open_tab(browser, explorer)
+    wait_for(lambda: gui_images(page).count() > 0, what="GUI images")
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "monitor.png"))
+    shot = gui_images(page).first.screenshot()
+    img = cv2.cvtColor(
+        cv2.imdecode(np.frombuffer(shot, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB
+    )
+    h, w = img.shape[:2]
+    r, g, b = (img[..., i].astype(int) for i in range(3))
+    green = (g > 200) & (r < 80) & (b < 80)
+    # Hand-computed: default ROI (0, 0.45, 1, 0.5) of the 960x540 frame drawn at the top of the
+    # 960-px-wide monitor: its top edge at row 243 of the monitor image, bottom edge at row 512.
+    scale = w / 960
+    top, bottom = int(243 * scale), int(512 * scale)
+    band = lambda row: green[max(0, row - 3) : row + 4].any(axis=0).mean()  # noqa: E731
+    assert band(top) > 0.9 and band(bottom) > 0.9, "ROI's top and bottom edges are green across"
+    assert band(int(100 * scale)) < 0.05, "no green line in the sky above the ROI"
+    left_col = green[top:bottom, : max(2, int(4 * scale))].any(axis=1).mean()
+    assert left_col > 0.9, "ROI's left edge is green"
+    page.context.close()
+
+
+def test_moving_frame_changes_the_image(browser, explorer):
+    """ArrowRight on the "Frame" slider moves this tab to frame 2 and a new monitor image arrives."""
+    page, session = open_tab(browser, explorer)
+    before = monitor_src(page)
+    first = session.rendered.monitor.copy()
+    move_slider(page, "Frame", "ArrowRight", 2)
+    wait_for(lambda: session.snapshot().frame == 2, what="frame 2 on the server")
+    wait_for(lambda: session.rendered.state.frame == 2, what="frame 2 rendered")
+    wait_for(lambda: monitor_src(page) != before, what="a new image in the browser")
+    assert np.abs(session.rendered.monitor.astype(int) - first).mean() > 1.0
+    page.context.close()
+
+
+def test_class1_shift_changes_the_test_image_and_the_steering_readout(browser, explorer):
+    """Moving "Class 1 shift" re-renders the shifted test image and changes its steering output."""
+    page, session = open_tab(browser, explorer)
+    page.get_by_role("tab", name="Shift test").click()
+    wait_for(lambda: session.rendered.shift is not None, what="the shift panel")
+    steering0, panel0 = session.rendered.shift_steering, session.rendered.shift.copy()
+    shift_img = page.locator("img[src^='blob:']:visible").first  # the Shift test tab's image
+    src0 = shift_img.get_attribute("src")
+    move_slider(page, "Class 1 shift", "ArrowRight", 12)
+    wait_for(lambda: session.snapshot().class1_shift == 12, what="class 1 shift 12 on the server")
+    wait_for(lambda: session.rendered.shift_steering != steering0, what="a new steering readout")
+    wait_for(lambda: shift_img.get_attribute("src") != src0, what="a new test image")
+    # The test image occupies rows 24..(24 + 317) of the panel: it changed.
+    diff = np.abs(session.rendered.shift[24:340].astype(int) - panel0[24:340]).mean()
+    assert diff > 0.5
+    assert f"{session.rendered.shift_steering:+.4f}" != f"{steering0:+.4f}", "readout digits change"
+    page.context.close()
+
+
+def test_export_figure_downloads_a_png_that_decodes(browser, explorer):
+    """ "Export figure" sends the monitor as a PNG named after recording, frame and method."""
+    page, session = open_tab(browser, explorer)
+    t0 = time.monotonic()
+    with page.expect_download() as dl:
+        page.get_by_role("button", name="Export figure").click()
+    download = dl.value
+    print(f"download {time.monotonic() - t0:.2f} s")
+    assert download.suggested_filename == "a_drive_frame00000_visualbackprop_monitor.png"
+    data = Path(download.path()).read_bytes()
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    assert img is not None and img.shape[:2] == session.rendered.monitor.shape[:2]
+    page.context.close()
+
+
+def test_two_tabs_keep_independent_state(browser, explorer):
+    """Scrubbing in one tab leaves the other tab's frame and image where they were."""
+    page1, s1 = open_tab(browser, explorer)
+    page2, s2 = open_tab(browser, explorer)
+    src1 = monitor_src(page1)
+    move_slider(page2, "Frame", "ArrowRight", 5)
+    wait_for(lambda: s2.rendered.state.frame == 5, what="tab 2 at frame 5")
+    wait_for(lambda: monitor_src(page2) != src1, what="tab 2's new image")
+    assert s1.snapshot().frame == 0 and s1.rendered.state.frame == 0
+    assert monitor_src(page1) == src1
+    page1.context.close()
+    page2.context.close()
+
+
+def test_a_broken_recording_gives_a_notification_and_the_server_keeps_answering(browser, explorer):
+    """Opening the broken log shows its reason; other tabs and plain HTTP requests still work."""
+    page, session = open_tab(browser, explorer)
+    # Clicked in the DOM, not at screen coordinates: the software-WebGL warning toast may lie
+    # over the narrow control panel.
+    sid = page.locator("label", has_text="Recording").first.get_attribute("for")
+    page.locator(f'[id="{sid}"]').dispatch_event("click")  # opens the dropdown
+    page.get_by_role("option", name="b_broken.mcap (unreadable)").dispatch_event("click")
+    wait_for(lambda: session.snapshot().recording == 1, what="the broken log selected")
+    page.get_by_text("not an MCAP file", exact=False).first.wait_for(timeout=15000)
+    assert "not an MCAP file" in (session.rendered.error or "")
+    with urllib.request.urlopen(explorer.url, timeout=10) as r:
+        assert r.status == 200
+    page2, s2 = open_tab(browser, explorer)
+    assert s2.rendered.error is None and s2.rendered.monitor is not None
+    page.context.close()
+    page2.context.close()
