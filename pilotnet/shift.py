@@ -190,6 +190,37 @@ def _masked_copy(src: np.ndarray, where: np.ndarray, dst: np.ndarray) -> None:
     cv2.copyTo(np.ascontiguousarray(src), where.view(np.uint8), dst)
 
 
+def _inpaint_groups(
+    composed: np.ndarray, holes: np.ndarray, out: np.ndarray, origin: tuple[int, int]
+) -> None:
+    """Inpaint `holes` (bool, a window of the frame at `origin`) into `out`, group by group.
+
+    Telea reads only pixels within its radius of a hole, so holes more than two radii apart do
+    not influence each other: each group (holes joined after growing by radius + 1) is inpainted
+    in its own bounding box plus that margin. Same pixels as one call on the window, but OpenCV's
+    cost follows the image it is given, and the slivers a shift uncovers are small.
+    """
+    if not holes.any():
+        return
+    m = INPAINT_RADIUS + 1
+    grown = cv2.dilate(holes.view(np.uint8), np.ones((2 * m + 1, 2 * m + 1), np.uint8))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(grown, connectivity=8)
+    ox, oy = origin
+    for i in range(1, n):
+        bx, by, bw, bh = stats[i, :4]  # the grown group's box: the holes plus m pixels of context
+        sl = (slice(oy + by, oy + by + bh), slice(ox + bx, ox + bx + bw))
+        group = (labels[by : by + bh, bx : bx + bw] == i) & holes[by : by + bh, bx : bx + bw]
+        filled = cv2.inpaint(
+            np.ascontiguousarray(composed[sl]),
+            group.view(np.uint8),
+            INPAINT_RADIUS,
+            cv2.INPAINT_TELEA,
+        )
+        tile = np.ascontiguousarray(out[sl])
+        _masked_copy(filled, group, tile)
+        out[sl] = tile
+
+
 def fill_holes(
     composed: np.ndarray,
     holes: np.ndarray,
@@ -209,19 +240,7 @@ def fill_holes(
         x0, y0, x1, y1 = window if window is not None else (0, 0, w, h)
         m = INPAINT_RADIUS + 1  # context around the window so its border is inpainted from outside
         x0, y0, x1, y1 = max(0, x0 - m), max(0, y0 - m), min(w, x1 + m), min(h, y1 + m)
-        hole_win = holes[y0:y1, x0:x1]
-        if hole_win.any():
-            # Telea only reads pixels within its radius of a hole, so inpainting the holes' bounding
-            # box (plus that margin) gives the same pixels as the whole window, for less work.
-            ys, xs = np.nonzero(hole_win)
-            by0, by1 = y0 + max(0, ys.min() - m), y0 + min(y1 - y0, ys.max() + 1 + m)
-            bx0, bx1 = x0 + max(0, xs.min() - m), x0 + min(x1 - x0, xs.max() + 1 + m)
-            out[by0:by1, bx0:bx1] = cv2.inpaint(
-                np.ascontiguousarray(composed[by0:by1, bx0:bx1]),
-                holes[by0:by1, bx0:bx1].astype(np.uint8),
-                INPAINT_RADIUS,
-                cv2.INPAINT_TELEA,
-            )
+        _inpaint_groups(composed, holes[y0:y1, x0:x1], out, (x0, y0))
     else:
         raise ValueError(f"fill must be one of {FILLS}, not {fill!r}")
     return out

@@ -12,10 +12,12 @@ import torch
 from pilotnet.model import PilotNet
 from pilotnet.preprocess import Roi, to_network_input
 from pilotnet.shift import (
+    INPAINT_RADIUS,
     Fidelity,
     compare_methods,
     fidelity,
     fidelity_table,
+    fill_holes,
     salient_classes,
     shift_region,
     shift_test,
@@ -342,3 +344,19 @@ def test_default_threshold_on_a_binary_mask(share_of_ones):
     mask.reshape(-1)[: int(round(share_of_ones * mask.size))] = 1.0
     classes = salient_classes(mask, salient_share=0.05, dilation_px=0)
     np.testing.assert_array_equal(classes.salient, mask > 0.5)
+
+
+def test_inpainting_by_groups_equals_one_inpaint_of_the_frame():
+    """fill_holes inpaints hole groups in small boxes: the same pixels as one OpenCV call."""
+    img = random_image(90, 160, 7)
+    img = cv2.GaussianBlur(img, (7, 7), 0)  # smooth texture, so inpainted values vary
+    rng = np.random.default_rng(8)
+    holes = np.zeros((90, 160), bool)
+    for _ in range(25):  # scattered, some close enough to interact, some touching the border
+        y, x = rng.integers(0, 90), rng.integers(0, 160)
+        hh, ww = rng.integers(1, 9, 2)
+        holes[y : y + hh, x : x + ww] = True
+    composed = img.copy()
+    composed[holes] = 0
+    one_call = cv2.inpaint(composed, holes.astype(np.uint8), INPAINT_RADIUS, cv2.INPAINT_TELEA)
+    np.testing.assert_array_equal(fill_holes(composed, holes, img, "inpaint"), one_call)
