@@ -181,20 +181,21 @@ def _marked_lanes_cars_crosswalk(rng, length_m):
 
 
 def _no_markings_parked_cars(rng, length_m):
+    """A residential street: 3.4 m lanes, a 2.4 m parking strip each side, no paint at all."""
     speed = 9.0
     style = RoadStyle(
-        lane_width=5.0,
+        lane_width=3.4,
         lanes_left=1,
         markings=(),
-        shoulder_m=0.3,
+        shoulder_m=2.4,  # the parking strip: asphalt like the lanes
         edge=str(rng.choice(["curb", "gravel"])),
         edge_width_m=0.3,
         sidewalk_m=1.8,
         asphalt=(98, 96, 94),
     )
     re, le = style.right_edge, style.left_edge
-    statics = _parked_row(rng, length_m, re + 1.0, float(rng.uniform(0.6, 0.85)), start=15.0)
-    statics += _parked_row(rng, length_m, le - 1.0, float(rng.uniform(0.3, 0.7)), start=15.0)
+    statics = _parked_row(rng, length_m, re + 1.1, float(rng.uniform(0.6, 0.85)), start=15.0)
+    statics += _parked_row(rng, length_m, le - 1.1, float(rng.uniform(0.3, 0.7)), start=15.0)
     statics += _plants(rng, length_m, re - 4.5, re - 2.4, 12.0, tree_share=0.7)
     statics += _plants(rng, length_m, le + 2.4, le + 4.5, 12.0, tree_share=0.7)
     return dict(
@@ -202,7 +203,7 @@ def _no_markings_parked_cars(rng, length_m):
         style=style,
         lighting=lighting(rng),
         statics=statics,
-        traffic=_oncoming(rng, length_m, 5.0, 250.0, 9.0),
+        traffic=_oncoming(rng, length_m, 3.4, 250.0, 9.0),
         speed_mps=speed,
     )
 
