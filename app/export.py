@@ -78,6 +78,21 @@ def _temp_next_to(path: Path) -> Path:
     return Path(tmp)
 
 
+def write_atomic(path: Path, data: bytes, overwrite: bool = False) -> Path:
+    """Write bytes to `path` through a temporary file in the same folder."""
+    path = Path(path)
+    _check_target(path.resolve(), overwrite)
+    tmp = _temp_next_to(path.resolve())
+    try:
+        tmp.write_bytes(data)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
 def recording_roi(rec, path: Path, model: torch.nn.Module) -> Roi:
     """The ROI the explorer uses for a log: the log's own, else its sidecar, else the model's."""
     return rec.roi or read_sidecar_roi(path) or getattr(model, "roi", None) or Roi()

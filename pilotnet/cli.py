@@ -14,6 +14,7 @@ COMMAND_MODULES = [
     "pilotnet.commands.demo",
     "pilotnet.commands.saliency",
     "pilotnet.commands.serve",
+    "pilotnet.commands.export",
     "pilotnet.commands.info",
     "pilotnet.commands.import_",
     "pilotnet.commands.sim",

@@ -1,0 +1,142 @@
+"""`pilotnet export`: the explorer's exports from the command line, for batch work.
+
+pilotnet export monitor  LOG --frame N        the monitor view of one frame as PNG
+pilotnet export figures  LOG --frame N        the paper's Figures 3, 4, 7, 8 (+ CSV)
+pilotnet export video    LOG [--start --end]  an MP4 of the monitor over a frame range
+pilotnet export analysed LOG [--start --end]  a copy of the log with predicted steering and
+                                              saliency masks as extra topics (Foxglove)
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from pilotnet.commands.serve import UNTRAINED, resolve_model
+from pilotnet.errors import PilotNetError
+
+KINDS = ("monitor", "figures", "video", "analysed")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "export",
+        help="write the explorer's views to files: monitor PNG, paper figures, MP4, analysed MCAP",
+        description=__doc__.split("\n\n", 1)[1] if __doc__ else None,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("kind", choices=KINDS, help="what to export")
+    p.add_argument("recording", metavar="LOG", help="an MCAP drive log")
+    p.add_argument(
+        "--model",
+        default=None,
+        metavar="FILE",
+        help=f"checkpoint (default: the shipped model; '{UNTRAINED}': seeded random weights)",
+    )
+    p.add_argument(
+        "--method", default="visualbackprop", help="saliency method (default visualbackprop)"
+    )
+    p.add_argument("--frame", type=int, default=0, help="frame for monitor and figures (default 0)")
+    p.add_argument(
+        "--start", type=int, default=0, help="first frame for video and analysed (default 0)"
+    )
+    p.add_argument(
+        "--end", type=int, default=None, help="last frame, inclusive (default: the last)"
+    )
+    p.add_argument("--fps", type=float, default=None, help="video frame rate (default: the log's)")
+    p.add_argument("--formats", default="png", help="figure formats, comma separated: png,svg,pdf")
+    p.add_argument(
+        "--out",
+        default=None,
+        metavar="PATH",
+        help="output file (folder for figures); default: a name saying log, frame(s) and method, in the current folder",
+    )
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    p.set_defaults(func=run)
+
+
+def _progress(desc: str):
+    from tqdm import tqdm
+
+    bar = None
+
+    def update(done: int, total: int) -> None:
+        nonlocal bar
+        if bar is None:
+            bar = tqdm(total=total, desc=desc, unit="frame")
+        bar.n = done
+        bar.refresh()
+        if done >= total:
+            bar.close()
+
+    return update
+
+
+def run(args: argparse.Namespace) -> int:
+    from app import export
+    from app.analysis import Analyzer, saliency_methods
+    from pilotnet.recordings import open_recording
+
+    if args.method not in saliency_methods():
+        raise PilotNetError(
+            f"--method must be one of {', '.join(saliency_methods())}, not {args.method!r}"
+        )
+    model, _label = resolve_model(args.model)
+    log = Path(args.recording)
+    out = Path(args.out) if args.out else None
+    if args.kind in ("monitor", "figures"):
+        with open_recording(log) as rec:
+            export.frame_range(len(rec), args.frame, args.frame)
+            roi = export.recording_roi(rec, log, model)
+            if args.kind == "monitor":
+                target = out or Path(
+                    export.figure_name(log.name, args.frame, args.method, "monitor", "png")
+                )
+                export._check_target(target.resolve(), args.overwrite)
+                img = export.monitor_frame(
+                    rec, args.frame, Analyzer(model), roi, args.method, log.name
+                )
+                export.write_atomic(target, export.png_bytes(img), args.overwrite)
+                print(target)
+                return 0
+            from pilotnet.figures import report_figures
+
+            frame = rec[args.frame].image
+        folder = out or Path(
+            f"{export.stem_of(log.name)}_frame{args.frame:05d}_{args.method}_figures"
+        )
+        files = report_figures(
+            model, frame, folder, roi, args.method, args.formats, overwrite=args.overwrite
+        )
+        for p in files.paths:
+            print(p)
+        return 0
+    with open_recording(log) as rec:
+        frames = export.frame_range(len(rec), args.start, args.end)
+    if args.kind == "video":
+        target = out or Path(export.video_name(log.name, frames[0], frames[-1], args.method))
+        path = export.export_video(
+            log,
+            target,
+            model,
+            frames[0],
+            frames[-1],
+            args.method,
+            args.fps,
+            args.overwrite,
+            _progress("video"),
+        )
+    else:
+        target = out or Path(export.analysed_name(log.name, frames[0], frames[-1], args.method))
+        path = export.export_analysed(
+            log,
+            target,
+            model,
+            frames[0],
+            frames[-1],
+            args.method,
+            args.overwrite,
+            _progress("analysed"),
+        )
+    print(path)
+    return 0
