@@ -440,9 +440,11 @@ def compare_methods(
 def fidelity_table(results: dict[str, ShiftTestResult]) -> str:
     """A plain-text table of each method's fidelity score and how much of the frame is Class 1."""
     rows = results.items()
-    lines = [f"{'method':<22} {'class1_rel':>10} {'class2_rel':>10} {'Class 1 share':>13}"]
+    lines = [f"{'method':<22} {'class1_rel':>10} {'class2_rel':>10} {'Class 1 of ROI':>14}"]
     for name, r in rows:
-        share = r.class1_mask.mean()
+        h, w = r.class1_mask.shape
+        x0, y0, x1, y1 = r.roi.pixels(w, h)
+        share = r.class1_mask[y0:y1, x0:x1].mean()
         f = r.fidelity
-        lines.append(f"{name:<22} {f.class1_rel:>10.3f} {f.class2_rel:>10.3f} {share:>12.1%}")
+        lines.append(f"{name:<22} {f.class1_rel:>10.3f} {f.class2_rel:>10.3f} {share:>14.1%}")
     return "\n".join(lines)

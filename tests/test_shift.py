@@ -332,7 +332,7 @@ def test_compare_methods_and_its_table():
     assert list(results) == ["gradient", "visualbackprop"]
     assert all(r.method == m for m, r in results.items())
     lines = fidelity_table(results).splitlines()
-    assert lines[0].split() == ["method", "class1_rel", "class2_rel", "Class", "1", "share"]
+    assert lines[0].split() == ["method", "class1_rel", "class2_rel", "Class", "1", "of", "ROI"]
     assert lines[1].split()[:3] == ["gradient", "1.000", "0.000"]
     assert len(lines) == 3
 
