@@ -34,7 +34,7 @@ from app.export import (
 from app.geometry import GroundCamera
 from app.monitor import FrameInfo
 from app.scene import RoadScene
-from app.shiftview import CurveRequest, CurveWorker, class1_of, predict_roi, test_image
+from app.shiftview import CurveRequest, CurveWorker, class1_of, predict_roi, shifted_test_image
 from pilotnet.errors import PilotNetError
 from pilotnet.preprocess import Roi
 
@@ -662,7 +662,7 @@ class ClientSession:
             self._class1 = class1_of(a.mask_frame, a.roi, threshold, s.dilation_px)
             self._class1_key = (key, threshold, s.dilation_px)
         assert self._class1 is not None
-        img, outline = test_image(
+        img, outline = shifted_test_image(
             a.frame, self._class1, a.roi, s.class1_shift, s.class2_shift, s.whole_shift
         )
         steering = predict_roi(self.analyzer.model, img)

@@ -45,7 +45,7 @@ def class1_of(
     return salient_classes(mask_frame, roi.pixels(w, h), threshold, dilation_px=dilation_px).class1
 
 
-def test_image(
+def shifted_test_image(
     frame: np.ndarray,
     class1: np.ndarray,
     roi: Roi,

@@ -1,0 +1,103 @@
+"""The monitor's combined images: what is drawn where, checked pixel by pixel."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from app_helpers import road_frames
+
+from app import draw, monitor
+from app.analysis import Analyzer
+from app.geometry import GroundCamera
+from app.monitor import FrameInfo
+from pilotnet.model import PilotNet
+from pilotnet.preprocess import Roi
+
+
+@pytest.fixture(scope="module")
+def analysis():
+    torch.manual_seed(0)
+    return Analyzer(PilotNet()).analyse(road_frames(1)[0], Roi(0.1, 0.5, 0.8, 0.4))
+
+
+def test_roi_rectangle_is_pure_green_where_the_roi_lies(analysis):
+    """Roi(0.1, 0.5, 0.8, 0.4) of a 960x540 frame: columns 96..863, rows 270..485, 3 px pure green."""
+    cam = GroundCamera.default(960, 540)
+    img = monitor.camera_view(analysis, cam, driver=None, width=960)
+    assert img.shape == (540, 960, 3)
+    green = np.all(img == draw.ROI_GREEN, axis=2)
+    assert green[270:273, 100:860].all() and green[483:486, 100:860].all()
+    assert green[275:480, 96:99].all() and green[275:480, 861:864].all()
+    assert not green[:260].any() and not green[490:].any(), "nothing else pure green"
+
+
+def test_the_drivers_straight_path_runs_down_the_middle(analysis):
+    """Zero curvature under the default (centred) camera: the blue path is the centre column."""
+    cam = GroundCamera.default(960, 540)
+    img = monitor.camera_view(analysis, cam, driver=0.0, width=960)
+    assert np.all(img == draw.DRIVER, axis=2).sum() > 50, "driver's straight path is drawn"
+    # Driving straight, the driver's path runs down the middle column below the horizon.
+    cols = np.nonzero(np.all(img[400:530] == draw.DRIVER, axis=2))[1]
+    assert abs(cols.mean() - 480) < 4
+
+
+def test_monitor_is_camera_readouts_then_salient_objects(analysis):
+    """One image 960 wide: the frame (540), readouts (74), a label (24), the salient row."""
+    info = FrameInfo("drive.mcap", 3, 10, 0.12, driver=0.01)
+    img = monitor.compose_monitor(analysis, GroundCamera.default(960, 540), info)
+    rh = int((960 - 8) / (200 / 66 + 960 / 540))
+    assert img.shape == (540 + 74 + 24 + rh, 960, 3)
+    np.testing.assert_array_equal(
+        img[:540], monitor.camera_view(analysis, GroundCamera.default(960, 540), 0.01)
+    )
+
+
+def test_overlay_leaves_unmasked_pixels_dimmed_and_lights_masked_ones():
+    rgb = np.full((4, 4, 3), 200, np.uint8)
+    mask = np.zeros((4, 4), np.float32)
+    mask[0, 0] = 1.0
+    out = draw.overlay_mask(rgb, mask)
+    assert out[1, 1].tolist() == [110, 110, 110]  # 200 * 0.55
+    assert out[0, 0, 1] > 200 and out[0, 0, 0] < 100, "a fully salient pixel is green"
+
+
+def test_layers_build_up_reveals_one_intermediate_mask_per_step(analysis):
+    """Step 0: no intermediate mask yet; step 5: all five and the final mask (Figure 3)."""
+    a = analysis
+    img0 = monitor.compose_layers(a, 0)
+    img5 = monitor.compose_layers(a, 5)
+    assert img0.shape == img5.shape and img0.shape[1] == 960
+    right0, right5 = img0[:, 484:], img5[:, 484:]
+    assert (right0 != draw.BACKGROUND).any(axis=2).mean() < (right5 != draw.BACKGROUND).any(
+        axis=2
+    ).mean()
+
+
+def test_shift_panel_with_and_without_curves():
+    test = np.zeros((66, 200, 3), np.uint8)
+    outline = np.zeros((66, 200), bool)
+    outline[20:40, 50:100] = True
+    shifts = np.arange(-40, 41, 4)
+    curves = {"class1": shifts * 1e-3, "class2": shifts * 1e-4, "whole": shifts * 1.2e-3}
+    cur = {"class1": 8, "class2": 0, "whole": 0}
+    full = monitor.compose_shift(test, outline, 0.01, shifts, curves, cur, "caption")
+    pending = monitor.compose_shift(test, outline, 0.01, None, None, cur, "")
+    assert full.shape == pending.shape and full.shape[1] == 960
+    # The Class 1 outline is drawn in the paper's blue on the (black) test image.
+    top = full[24 : 24 + 317]
+    assert np.all(np.abs(top.astype(int) - draw.CLASS1) < 40, axis=2).sum() > 500
+
+
+def test_placeholder_states_the_reason():
+    img = monitor.placeholder("frame 3: corrupt", (320, 200))
+    assert img.shape == (200, 320, 3)
+    assert (np.abs(img.astype(int) - (255, 220, 120)).sum(axis=2) < 60).sum() > 50, (
+        "the text is drawn"
+    )
+
+
+def test_steering_text_names_the_side_and_radius():
+    assert monitor.steering_text(0.02) == "+0.0200 1/m (r 50 m left)"
+    assert monitor.steering_text(-0.1) == "-0.1000 1/m (r 10 m right)"
+    assert monitor.steering_text(0.0).endswith("(straight)")
