@@ -30,6 +30,7 @@ NEAR_M = 0.25  # near clipping plane (camera depth, m)
 _SHIFT = 4  # fillPoly fixed-point bits: sub-pixel polygon edges
 _ONE = 1 << _SHIFT
 _COARSE = (10, 16)  # rows, columns between the pixels of the coarse projection grid
+_NEWTON = 2  # Newton steps at full resolution after the coarse guess
 _TEX_CELL_M = 0.025  # ground texture cell
 _TEX_N = 1024  # texture size in cells (a power of two: indices wrap with a mask)
 _DETAIL_M = 70.0  # beyond this, vehicles lose wheels and lights
@@ -248,13 +249,13 @@ class Renderer:
         wx32, wy32, tc32, ts32 = (a.astype(np.float32) for a in (wx, wy, tc, ts))
         gx, gy = self._gx, self._gy
         inv = np.float32(1.0 / cl.ds)
-        for it in range(2):
+        for it in range(_NEWTON):
             i = np.clip(idx + 0.5, 0, n - 1).astype(np.int32)
             ex = gx - wx32.take(i)
             ey = gy - wy32.take(i)
             cs, sn = tc32.take(i), ts32.take(i)
             along = ex * cs + ey * sn
-            if it == 0:
+            if it < _NEWTON - 1:
                 idx = i + along * inv
         d = ey * cs - ex * sn
         s = (i + i0).astype(np.float32) * np.float32(cl.ds) + along

@@ -134,8 +134,9 @@ def _oncoming(rng, length_m, d, gap, speed) -> list[Thing]:
     return out
 
 
-def _crosswalks(rng, length_m, spacing) -> np.ndarray:
-    s, out = 80.0 + float(rng.uniform(0, spacing)), []
+def _crosswalks(rng, length_m, spacing, first=(80.0, 200.0)) -> np.ndarray:
+    """Crosswalk positions: the first within `first` metres (so short drives meet one), then ~spacing."""
+    s, out = float(rng.uniform(*first)), []
     while s < length_m:
         out.append(s)
         s += float(rng.uniform(0.6, 1.4)) * spacing
@@ -175,7 +176,7 @@ def _marked_lanes_cars_crosswalk(rng, length_m):
         lighting=lighting(rng),
         statics=statics,
         traffic=traffic,
-        crosswalks=_crosswalks(rng, length_m, 160.0),
+        crosswalks=_crosswalks(rng, length_m, 160.0, first=(70.0, 120.0)),
         speed_mps=speed,
     )
 
