@@ -128,3 +128,23 @@ def test_every_scenario_renders_a_road_below_the_horizon(name):
     assert set(np.unique(res.labels)) <= set(int(x) for x in Label)
     bottom = res.labels[-20:, 140:180]  # straight ahead, close: the car's own lane
     assert (bottom == Label.ROAD).mean() > 0.5 or (bottom == Label.LANE_MARKING).any()
+
+
+def test_exact_offset_view_matches_the_flat_ground_warp_of_the_centre_view():
+    """The sim and `pilotnet.augment` agree on the camera: warping the centre view by the flat-ground
+    homography for a 0.5 m shift right and 0.02 rad yaw right gives the rendered view from there."""
+    from pilotnet.augment import CameraModel, viewpoint_transform
+
+    world = straight_world()
+    r = Renderer(world, CAM, noise=False)
+    centre = r.render(world.pose(100.0), 100.0).image
+    moved = r.render(world.pose(100.0, offset=-0.5, yaw=-0.02), 100.0).image
+    model = CameraModel.from_fov(
+        CAM.width, CAM.height, CAM.hfov_deg, CAM.mount_height_m, CAM.pitch_rad
+    )
+    warped = viewpoint_transform(centre, model, 0.5, 0.02)
+    rows = slice(int(CAM.horizon_row()) + 25, CAM.height - 4)  # ground, away from the image border
+    cols = slice(8, CAM.width - 8)
+    err_warp = np.abs(warped[rows, cols].astype(int) - moved[rows, cols].astype(int)).mean()
+    err_none = np.abs(centre[rows, cols].astype(int) - moved[rows, cols].astype(int)).mean()
+    assert err_warp < 0.35 * err_none
