@@ -5,13 +5,17 @@ Steers a Car", Analysis section). Everything here works on the camera frame, in 
 
 1. Saliency: a mask over the ROI (any method of `pilotnet.saliency`), mapped onto the frame.
 2. Salient pixels: mask above `threshold`. The paper does not give its threshold. By default the
-   threshold is the quantile of the mask inside the ROI that leaves `salient_share` = 5% of the ROI
-   above it (when more than that ties at the top value, as in a binary label mask, all the tied
-   pixels). A fixed share, not a fixed value, because min-max normalised masks differ in spread
-   between frames and a lot between methods (VisualBackProp's product of five layers is far
-   peakier than a gradient map): with a fixed share every frame and every method gets the same
-   budget of salient pixels, so their fidelity scores compare like with like. Pass a number to use a
-   fixed threshold on the [0, 1] mask instead.
+   threshold is chosen so that Class 1 (the salient pixels after dilation) covers `class1_share`
+   = 25% of the ROI. A fixed share, not a fixed value, because min-max normalised masks differ in
+   spread between frames and a lot between methods (VisualBackProp's product of five layers is far
+   peakier than a gradient map). And a share of Class 1 rather than of the salient pixels before
+   dilation, because scattered salient pixels (gradient maps) dilate into a much larger Class 1
+   than compact ones: with 5% of the ROI salient before dilation, on the demo frame Class 1 covers
+   25% of the ROI for VisualBackProp but 54% for the input gradient, and a bigger Class 1 moves
+   the steering more whatever its quality. With a fixed Class 1 budget every frame and method is
+   scored on where its regions are, not on how big they are. Where values tie, the share is met
+   as closely as the ties allow (a binary label mask: all of its salient pixels). Alternatives: `salient_share` (a share
+   before dilation, the paper's order of operations) or a fixed `threshold` on the [0, 1] mask.
 3. Class 1: the salient pixels dilated by a disk of radius `dilation_px` frame pixels (paper: 30);
    Class 2: every other pixel of the frame.
 4. Translating a class by d pixels along x (or y) moves its pixels as a layer. Class 1 is the
@@ -60,7 +64,7 @@ FILLS = ("inpaint", "original", "black")
 AXES = ("x", "y")
 CURVES = ("class1", "class2", "whole")
 DEFAULT_SHIFTS = range(-40, 41, 4)
-DEFAULT_SALIENT_SHARE = 0.05  # share of the ROI whose mask is above the default threshold
+DEFAULT_CLASS1_SHARE = 0.25  # share of the ROI that the default threshold makes Class 1
 DEFAULT_DILATION_PX = 30  # the paper's dilation, in camera-frame pixels
 INPAINT_RADIUS = 3  # Telea neighbourhood in pixels: enough for slivers a few pixels wide
 
@@ -119,45 +123,60 @@ def disk(radius: int) -> np.ndarray:
     return (xx * xx + yy * yy <= radius * radius).astype(np.uint8)
 
 
-def share_threshold(
-    mask_frame: np.ndarray, roi_box: tuple[int, int, int, int], share: float
-) -> float:
-    """The mask value that leaves `share` of the ROI's pixels strictly above it (fewer on ties)."""
+def share_threshold(values: np.ndarray, share: float, name: str = "share") -> float:
+    """The value that leaves `share` of `values` strictly above it (fewer when values tie)."""
     if not 0 < share < 1:
-        raise ValueError(f"salient_share must be between 0 and 1, not {share}")
-    x0, y0, x1, y1 = roi_box
-    return float(np.quantile(mask_frame[y0:y1, x0:x1], 1.0 - share))
+        raise ValueError(f"{name} must be between 0 and 1, not {share}")
+    return float(np.quantile(values, 1.0 - share))
 
 
 def salient_classes(
     mask_frame: np.ndarray,
     roi_box: tuple[int, int, int, int] | None = None,
     threshold: float | None = None,
-    salient_share: float = DEFAULT_SALIENT_SHARE,
+    salient_share: float | None = None,
     dilation_px: int = DEFAULT_DILATION_PX,
+    class1_share: float = DEFAULT_CLASS1_SHARE,
 ) -> SalientClasses:
-    """Split a frame by its saliency mask: salient = mask > threshold inside the ROI, then dilate."""
-    h, w = mask_frame.shape
-    x0, y0, x1, y1 = roi_box if roi_box is not None else (0, 0, w, h)
-    thr = (
-        share_threshold(mask_frame, (x0, y0, x1, y1), salient_share)
-        if threshold is None
-        else threshold
-    )
+    """Split a frame by its saliency mask: salient = mask > threshold inside the ROI, then dilate.
+
+    The threshold is `threshold` if given; else the one that makes `salient_share` of the ROI
+    salient (before dilation) if given; else the one that makes Class 1 (after dilation) cover
+    `class1_share` of the ROI. Dilating the salient set by a disk is the same as thresholding the
+    mask's grey-level dilation (its maximum over the disk), so that last threshold is one quantile.
+    """
     if dilation_px < 0:
         raise ValueError(f"dilation_px must be >= 0, not {dilation_px}")
-    inside = mask_frame[y0:y1, x0:x1]
-    above = inside > thr
-    if threshold is None and not above.any() and thr > inside.min():
-        # More than the share ties at the top value (a binary label mask, a saturated map): all
-        # of the tied pixels are salient rather than none of them.
-        above = inside >= thr
-    salient = np.zeros((h, w), bool)
-    salient[y0:y1, x0:x1] = above
-    class1 = salient
-    if dilation_px > 0 and salient.any():
-        class1 = cv2.dilate(salient.astype(np.uint8), disk(int(dilation_px))).astype(bool)
-    return SalientClasses(salient, class1, float(thr))
+    h, w = mask_frame.shape
+    x0, y0, x1, y1 = roi_box if roi_box is not None else (0, 0, w, h)
+    # Only ROI pixels can be salient: everything else is below any threshold.
+    in_roi = np.full((h, w), -np.inf, np.float32)
+    in_roi[y0:y1, x0:x1] = mask_frame[y0:y1, x0:x1]
+    grown = in_roi
+    if dilation_px > 0:
+        grown = cv2.dilate(in_roi, disk(int(dilation_px)))  # (H, W): max of the mask over the disk
+    if threshold is not None:
+        thr, basis = float(threshold), None
+    elif salient_share is not None:
+        basis = in_roi[y0:y1, x0:x1]
+        thr = share_threshold(basis, salient_share, "salient_share")
+    else:
+        basis = grown[y0:y1, x0:x1]
+        thr = share_threshold(basis, class1_share, "class1_share")
+    strict = True
+    if basis is not None:
+        # The quantile can fall inside a run of equal values (the plateaus of a grey dilation, a
+        # binary label mask): take the side of the tie that lands closer to the share, and when
+        # nothing lies above it, all the tied top pixels rather than none of them.
+        above, at_least = int((basis > thr).sum()), int((basis >= thr).sum())
+        target = (salient_share if salient_share is not None else class1_share) * basis.size
+        if above == 0 and thr > basis.min():
+            strict = False
+        elif abs(at_least - target) < abs(above - target):
+            strict = False
+    salient = in_roi > thr if strict else in_roi >= thr
+    class1 = grown > thr if strict else grown >= thr
+    return SalientClasses(salient, class1, thr)
 
 
 def translate(arr: np.ndarray, d: int, axis: str = "x") -> tuple[np.ndarray, np.ndarray]:
@@ -347,18 +366,20 @@ def shift_test(
     roi: Roi | None = None,
     shifts: Iterable[int] = DEFAULT_SHIFTS,
     threshold: float | None = None,
-    salient_share: float = DEFAULT_SALIENT_SHARE,
+    salient_share: float | None = None,
     dilation_px: int = DEFAULT_DILATION_PX,
     method: str = DEFAULT_METHOD,
     fill: str = "inpaint",
     axis: str = "x",
     sign: str = "abs",
     mask: np.ndarray | None = None,
+    class1_share: float = DEFAULT_CLASS1_SHARE,
 ) -> ShiftTestResult:
     """Run the shift test on one camera frame (uint8 HxWx3 RGB); see the module docstring.
 
     `roi=None` uses the checkpoint's ROI (`model.roi`, set by `load_model`), else the default ROI.
-    `threshold=None` picks the mask value that leaves `salient_share` of the ROI salient.
+    `threshold=None` picks the mask value that makes Class 1 cover `class1_share` of the ROI (or,
+    if `salient_share` is given, that leaves that share of the ROI salient before dilation).
     `mask`: test a saliency map from elsewhere instead of computing one with `method` (another
     library's method, or a ground-truth label image): float (H, W) over the frame or (66, 200)
     over the network input, higher = more salient; the result's method is then "given".
@@ -385,7 +406,7 @@ def shift_test(
         mask_frame, method = _given_mask(mask, roi, w, h), "given"
         with torch.no_grad():
             output = float(model(x).reshape(-1)[0])
-    classes = salient_classes(mask_frame, box, threshold, salient_share, dilation_px)
+    classes = salient_classes(mask_frame, box, threshold, salient_share, dilation_px, class1_share)
 
     # Only the ROI reaches the network, and a shift of d brings in pixels from at most |d| beyond
     # it, so shifting a window of the frame gives the same ROI pixels as shifting the whole frame.

@@ -15,6 +15,7 @@ from pilotnet.shift import (
     INPAINT_RADIUS,
     Fidelity,
     compare_methods,
+    disk,
     fidelity,
     fidelity_table,
     fill_holes,
@@ -173,8 +174,42 @@ def test_shift_test_dilates_in_frame_pixels(size):
     np.testing.assert_array_equal(r.class1_mask, dist <= 10)
 
 
-def test_default_threshold_makes_a_fixed_share_of_the_roi_salient():
-    """threshold=None: the quantile that leaves salient_share of the ROI above it, none outside."""
+def test_default_threshold_gives_class1_a_fixed_share_of_the_roi():
+    """threshold=None: Class 1 (after dilation) covers class1_share of the ROI, and it is still
+    exactly the salient pixels dilated by the disk (checked against exact distances)."""
+    rng = np.random.default_rng(6)
+    mask = cv2.GaussianBlur(rng.random((60, 90)).astype(np.float32), (0, 0), 3)
+    box = (10, 15, 80, 55)  # 70 x 40 = 2800 ROI pixels
+    c = salient_classes(mask, box, dilation_px=4, class1_share=0.25)
+    # Dilation makes plateaus of equal values, so not every count is reachable: brute force the
+    # reachable Class 1 sizes over all thresholds and expect the one closest to 25% of 2800.
+    reachable = []
+    for t in np.unique(mask[15:55, 10:80]):
+        s = mask > t
+        s[~roi_mask(mask.shape, box)] = False
+        grown = cv2.dilate(s.astype(np.uint8), disk(4)).astype(bool)
+        reachable.append(int(grown[15:55, 10:80].sum()))
+    best = min(reachable, key=lambda n: abs(n - 700))
+    assert abs(int(c.class1[15:55, 10:80].sum()) - 700) == abs(best - 700)
+    assert not c.salient[:15].any() and not c.salient[:, :10].any()
+    dist = cv2.distanceTransform((~c.salient).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    np.testing.assert_array_equal(c.class1, dist <= 4)
+    inside = roi_mask(mask.shape, box)
+    assert (mask[c.salient] >= c.threshold).all() and (
+        mask[inside & ~c.salient] <= c.threshold
+    ).all()
+    assert not c.salient[~inside].any()
+
+
+def roi_mask(shape, box):
+    x0, y0, x1, y1 = box
+    m = np.zeros(shape, bool)
+    m[y0:y1, x0:x1] = True
+    return m
+
+
+def test_salient_share_makes_a_fixed_share_of_the_roi_salient():
+    """salient_share: the quantile that leaves that share of the ROI above it, none outside."""
     rng = np.random.default_rng(5)
     mask = rng.random((50, 80)).astype(np.float32)
     box = (10, 20, 70, 45)  # 60 x 25 = 1500 ROI pixels
