@@ -148,7 +148,8 @@ def roi_panels_figure(
         ),
         (
             _tint(frame, result.class1_mask, SALIENT_RGB, 0.45)[crop],
-            f"dilated salient regions = Class 1 (dilation {result.dilation_px} px)",
+            f"dilated salient regions = Class 1 ({result.class1_mask[crop].mean():.0%} of the ROI, "
+            f"dilation {result.dilation_px} px)",
         ),
         (
             shifted["class1"][crop],
