@@ -508,7 +508,9 @@ class Renderer:
             return
         li = self.world.lighting
         sun = scene["sun"]
-        along = sun[:2] / max(sun[2], 0.2)  # ground displacement per metre of height
+        # Ground displacement per metre of height; capped (sun >= 17 deg) so low suns do not lay
+        # 60 m shadows across the whole view.
+        along = sun[:2] / max(sun[2], 0.3)
         cast = int(255 * min(1.0, li.shadow / 0.5))
         contact = max(cast, 150)
         ring = np.stack(
@@ -551,7 +553,9 @@ class Renderer:
         cam = self.camera
         H, W = cam.height, cam.width
         for th, x, y, _yaw, dist, b0, b1 in scene["items"]:
-            for b in range(b0, b1):
+            # Within a thing, far boxes first (a construction vehicle's counterweight, its bucket).
+            depth = scene["z"][b0:b1].mean(1) if b1 > b0 else ()
+            for b in b0 + np.argsort(-np.asarray(depth), kind="stable"):
                 uvb = scene["uv"][b]
                 zb = scene["z"][b]
                 if (zb <= NEAR_M).all():
@@ -691,7 +695,13 @@ def vehicle_boxes(th: Thing, detail: bool = True) -> list[tuple]:
                 for sy in (-W / 2 + 0.3, W / 2 - 0.3)
             ]
         boxes += [((-L / 2, -W / 2, 0.7), (L / 2, W / 2, 1.7), col)]
-        boxes += [((-L / 2 + 0.1, -W / 2 + 0.2, 1.7), (-L / 2 + 1.9, W / 2 - 0.2, H), glass, col)]
+        cab = tuple(
+            int(0.45 * c + 0.55 * g) for c, g in zip(col, glass, strict=True)
+        )  # glass in a frame
+        boxes += [((-L / 2 + 0.1, -W / 2 + 0.2, 1.7), (-L / 2 + 1.9, W / 2 - 0.2, H), cab, col)]
+        boxes += [
+            ((-L / 2 - 0.3, -W / 2 + 0.1, 0.9), (-L / 2, W / 2 - 0.1, 1.6), (60, 58, 52))
+        ]  # weight
         boxes += [((L / 2 - 1.8, -0.25, 1.7), (L / 2 + 0.4, 0.25, 2.4), col)]  # boom
         boxes += [((L / 2 + 0.2, -0.8, 0.15), (L / 2 + 1.2, 0.8, 1.0), (70, 66, 58))]  # bucket
         return boxes

@@ -282,17 +282,23 @@ def _highway_traffic(rng, length_m):
 
 
 def _construction_roadside(rng, length_m):
-    kw = (
-        _grass_edge(rng, length_m)
-        if rng.random() < 0.5
-        else _no_markings_parked_cars(rng, length_m)
-    )
+    """A grass-edge road or a parked-car street with construction vehicles standing at the edge."""
+    street = rng.random() >= 0.5
+    kw = _no_markings_parked_cars(rng, length_m) if street else _grass_edge(rng, length_m)
     st = kw["style"]
-    s = 60.0
+    s, sites = 60.0, []
     while s < length_m:
-        side = st.right_edge - 1.6 if rng.random() < 0.7 else st.left_edge + 1.6
-        kw["statics"].append(_construction(rng, s, side))
+        if street:  # in the parking strip, where the parked cars leave it room
+            d = st.right_edge + 1.4 if rng.random() < 0.7 else st.left_edge - 1.4
+        else:  # on the grass beside the asphalt
+            d = st.right_edge - 1.6 if rng.random() < 0.7 else st.left_edge + 1.6
+        sites.append((s, d))
         s += float(rng.uniform(120, 260))
+    keep = [
+        t for t in kw["statics"]
+        if not any(abs(t.s - s0) < 7.0 and abs(t.d - d0) < 2.5 for s0, d0 in sites)
+    ]  # fmt: skip
+    kw["statics"] = keep + [_construction(rng, s0, d0) for s0, d0 in sites]
     return kw
 
 
