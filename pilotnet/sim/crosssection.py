@@ -117,7 +117,8 @@ def row_tables(
     ds = lo[row] + res[row] * (np.arange(count.sum()) - start[row])
     half = w[row] / 2
     tables = {}
-    for dashes in (False, True):
+    has_dashes = any(m.style == "dashed" for m in style.markings)
+    for dashes in (False, True) if has_dashes else (False,):
         d, val, lab = master_profile(style, colors, d_lo, d_hi, dashes)
         # integ[k] = integral of the profile from d[0] to d[0] + k * res (exact for the samples).
         integ = np.concatenate(
@@ -133,6 +134,7 @@ def row_tables(
         mean = (at(ds + half) - at(ds - half)) / (2 * half)[:, None]
         k = np.clip(np.rint((ds - d[0]) / MASTER_RES_M).astype(np.int64), 0, len(d) - 1)
         tables[dashes] = (_pack(mean), lab[k])
+    tables.setdefault(True, tables[False])  # no dashes: both versions are the same
     rgba_a, rgba_b = tables[False][0], tables[True][0]
     return RowTables(
         rgba=rgba_a,

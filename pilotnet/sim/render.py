@@ -354,14 +354,17 @@ class Renderer:
         if v < -40 or v > self.row0:
             return
         r = cam.fx * math.radians(0.6)
-        # The glow, on a patch around the sun only: blurring the whole frame would cost a lot.
-        half = int(6 * r + 9 * r) + 1
-        x0, y0 = int(u) - half, int(v) - half
-        patch = np.zeros((2 * half, 2 * half, 3), np.uint8)
-        pc = (int(round((u - x0) * _ONE)), int(round((v - y0) * _ONE)))
-        cv2.circle(patch, pc, int(6 * r * _ONE), (60, 50, 30), -1, cv2.LINE_AA, _SHIFT)
-        cv2.circle(patch, pc, int(3 * r * _ONE), (70, 60, 40), -1, cv2.LINE_AA, _SHIFT)
-        patch = cv2.GaussianBlur(patch, (0, 0), 3 * r)
+        patch = self.__dict__.get("_sun_patch")
+        if patch is None:
+            # The glow, blurred once per renderer on a patch around the sun (not per frame).
+            half = int(15 * r) + 1
+            patch = np.zeros((2 * half, 2 * half, 3), np.uint8)
+            c = (half * _ONE, half * _ONE)
+            cv2.circle(patch, c, int(6 * r * _ONE), (60, 50, 30), -1, cv2.LINE_AA, _SHIFT)
+            cv2.circle(patch, c, int(3 * r * _ONE), (70, 60, 40), -1, cv2.LINE_AA, _SHIFT)
+            patch = self._sun_patch = cv2.GaussianBlur(patch, (0, 0), 3 * r)
+        half = patch.shape[0] // 2
+        x0, y0 = int(round(u)) - half, int(round(v)) - half
         H, W = img.shape[:2]
         ix0, iy0, ix1, iy1 = max(0, x0), max(0, y0), min(W, x0 + 2 * half), min(H, y0 + 2 * half)
         if ix1 > ix0 and iy1 > iy0:
