@@ -25,6 +25,7 @@ from torch import nn
 from pilotnet.errors import PilotNetError
 from pilotnet.preprocess import Roi, crop_resize, to_network_input
 from pilotnet.shift import (
+    DEFAULT_CLASS1_SHARE,
     DEFAULT_DILATION_PX,
     DEFAULT_SHIFTS,
     ShiftTestResult,
@@ -272,6 +273,7 @@ def report_figures(
     dilation_px: int = DEFAULT_DILATION_PX,
     fill: str = "inpaint",
     axis: str = "x",
+    class1_share: float = DEFAULT_CLASS1_SHARE,
     overwrite: bool = False,
 ) -> ReportFiles:
     """Run VisualBackProp and the shift test on one frame and write Figures 3, 4, 7, 8 and the CSV."""
@@ -287,7 +289,15 @@ def report_figures(
                 )
     roi = resolve_roi(model, roi)
     result = shift_test(
-        model, frame, roi, shifts, dilation_px=dilation_px, method=method, fill=fill, axis=axis
+        model,
+        frame,
+        roi,
+        shifts,
+        dilation_px=dilation_px,
+        method=method,
+        fill=fill,
+        axis=axis,
+        class1_share=class1_share,
     )
     vbp = visual_backprop(model, to_network_input(frame, roi).to(next(model.parameters()).device))
     figures = {

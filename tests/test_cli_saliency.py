@@ -127,6 +127,10 @@ def test_bad_inputs_are_one_line_errors_naming_the_file(tmp_path, small_jpeg, ca
         ),
         (["saliency", str(small_jpeg), "--model", "untrained", "--roi", "1,2"], "--roi 1,2"),
         (["saliency", str(small_jpeg), "--model", "untrained", "--format", "gif"], "--format"),
+        (
+            ["saliency", str(small_jpeg), "--model", "untrained", "--class1-share", "1.5"],
+            "--class1",
+        ),
         (["saliency", str(small_jpeg), "--model", str(fake)], f"{fake}: not a PilotNet checkpoint"),
     ]:
         code, _, err = run(argv, capsys)

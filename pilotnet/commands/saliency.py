@@ -13,7 +13,7 @@ from pilotnet.errors import PilotNetError
 from pilotnet.model import PilotNet
 from pilotnet.preprocess import Roi
 from pilotnet.saliency import METHODS
-from pilotnet.shift import AXES, DEFAULT_DILATION_PX, FILLS
+from pilotnet.shift import AXES, DEFAULT_CLASS1_SHARE, DEFAULT_DILATION_PX, FILLS
 
 UNTRAINED = "untrained"
 UNTRAINED_SEED = 0
@@ -54,6 +54,13 @@ def register(subparsers) -> None:
     p.add_argument("--step", type=int, default=4, help="shift step in frame pixels")
     p.add_argument(
         "--dilation", type=int, default=DEFAULT_DILATION_PX, help="Class 1 dilation in frame pixels"
+    )
+    p.add_argument(
+        "--class1-share",
+        type=float,
+        default=DEFAULT_CLASS1_SHARE,
+        help="share of the ROI that Class 1 covers after dilation; sets the mask threshold "
+        f"(default {DEFAULT_CLASS1_SHARE})",
     )
     p.add_argument(
         "--compare",
@@ -104,6 +111,8 @@ def run(args: argparse.Namespace) -> int:
             raise PilotNetError(f"{args.image}: --roi {args.roi}: {e}") from None
     if args.max_shift < 0 or args.step < 1:
         raise PilotNetError(f"{args.image}: --max-shift must be >= 0 and --step >= 1")
+    if not 0 < args.class1_share < 1:
+        raise PilotNetError(f"{args.image}: --class1-share must be between 0 and 1")
     from pilotnet.figures import parse_formats, report_figures  # matplotlib only when needed
 
     try:
@@ -123,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
         dilation_px=args.dilation,
         fill=args.fill,
         axis=args.axis,
+        class1_share=args.class1_share,
         overwrite=args.overwrite,
     )
     r, f = report.result, report.result.fidelity
@@ -144,11 +154,20 @@ def run(args: argparse.Namespace) -> int:
         results = {r.method: r}
         results.update(
             compare_methods(
-                model, frame, r.roi, others, shifts=shifts, dilation_px=args.dilation,
-                fill=args.fill, axis=args.axis,
+                model,
+                frame,
+                r.roi,
+                others,
+                shifts=shifts,
+                dilation_px=args.dilation,
+                fill=args.fill,
+                axis=args.axis,
+                class1_share=args.class1_share,
             )
         )
-        print("fidelity by method (slope relative to the whole image's; paper: Class 1 ~1, Class 2 ~0):")
+        print(
+            "fidelity by method (slope relative to the whole image's; paper: Class 1 ~1, Class 2 ~0):"
+        )
         print(fidelity_table(results))
     print(f"wrote {len(report.paths)} files to {out}/")
     return 0
