@@ -92,3 +92,29 @@ def test_cli_lists_scenarios_and_rejects_unknown_ones(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "unknown scenario 'moon'" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_cli_frame_writes_the_view_and_its_labels(tmp_path):
+    out = tmp_path / "view.png"
+    assert (
+        main(
+            [
+                "sim",
+                "frame",
+                "--scenario",
+                "grass-edge",
+                "--seed",
+                "1",
+                "--s",
+                "40",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    img = cv2.imread(str(out))
+    lab = cv2.imread(str(tmp_path / "view.labels.png"))
+    assert img.shape == (360, 640, 3) and lab.shape == (360, 640, 3)
+    # Not replaced without --overwrite.
+    assert main(["sim", "frame", "--scenario", "grass-edge", "--s", "40", "--out", str(out)]) == 1
