@@ -193,6 +193,12 @@ def camera_of(rec, mount_height_m: float | None = None, pitch_rad: float | None 
             d = json.loads(text) if isinstance(text, str) else dict(text)
         except ValueError:
             d = {}
+    mount = meta.get("camera_mount")  # road-world recordings: intrinsics, height and pitch
+    if mount:
+        try:
+            d.update(json.loads(mount) if isinstance(mount, str) else dict(mount))
+        except ValueError:
+            pass
     w, h = rec.width, rec.height
     if "fx" not in d and len(d.get("K", ())) == 9:  # CameraCalibration's row-major K
         k = [float(v) for v in d["K"]]

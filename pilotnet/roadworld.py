@@ -12,9 +12,9 @@ where that view was taken:
 with d (m) and psi (rad) the camera's offset and heading error from the lane centre, both positive
 to the left, and 1/r positive to the left (the project's convention).
 
-Closed loop: the model steers a kinematic car frame by frame; whenever the car is more than 1 m
-from the lane centre that counts as an intervention and the car is put back on the centre line,
-heading along the road. Autonomy = (1 - interventions * 6 s / elapsed s) * 100.
+Closed loop (`pilotnet.sim.Simulation`): the model steers a kinematic car frame by frame; whenever
+the car is more than 1 m from the lane centre after a frame that counts as an intervention and
+the car is put back on the centre line, heading along the road. Autonomy = (1 - interventions * 6 s / elapsed s) * 100.
 """
 
 from __future__ import annotations
@@ -143,16 +143,6 @@ def world_samples(
 # --- closed loop -------------------------------------------------------------------------------
 
 
-def advance(
-    x: float, y: float, yaw: float, kappa: float, distance: float
-) -> tuple[float, float, float]:
-    """Drive `distance` metres on an arc of curvature kappa (1/m, left +) from (x, y, yaw): exact."""
-    dpsi = kappa * distance
-    chord = distance * (np.sinc(dpsi / (2 * math.pi)))
-    mid = yaw + dpsi / 2
-    return x + chord * math.cos(mid), y + chord * math.sin(mid), yaw + dpsi
-
-
 @dataclass
 class DriveLog:
     """One closed-loop drive: per control step the offset (m, left +) and the model's steering."""
@@ -172,38 +162,24 @@ def drive_world(
     roi: Roi,
     distance_m: float,
     fps: float = 10.0,
-    substeps: int = 5,
+    substeps: int = 4,
 ) -> DriveLog:
-    """Let the model steer through `world` for up to distance_m; count and reset interventions."""
-    from pilotnet.sim.render import Renderer
-    from pilotnet.sim.world import Pose
+    """Let the model steer through `world` (`pilotnet.sim.Simulation`) for up to distance_m; every
+    frame more than 1 m off the lane centre is an intervention that puts the car back on it."""
+    from pilotnet.sim.simulation import Simulation
 
-    renderer = Renderer(world, camera)
-    v = float(world.speed_mps)
-    s = START_S
-    pose = world.pose(s)
-    x, y, yaw = pose.x, pose.y, pose.yaw
-    t, travelled, interventions = 0.0, 0.0, 0
-    offsets, steering = [], []
-    end = min(world.length - END_MARGIN_M, START_S + distance_m)
-    dt = 1.0 / fps
+    sim = Simulation(world, camera, fps=fps, substeps=substeps)
+    step = sim.reset()
     device = next(model.parameters()).device
-    while s < end:
-        img = renderer.render(Pose(x, y, yaw), s, t, labels=False).image
-        kappa = float(model(to_network_input(img, roi).to(device))[0, 0])
+    offsets, steering = [], []
+    while not sim.done and sim.distance < distance_m - 1e-9:
+        kappa = float(model(to_network_input(step.frame, roi).to(device))[0, 0])  # 1/m, left +
         steering.append(kappa)
-        for _ in range(substeps):  # the car moves on between frames with the steering held
-            x, y, yaw = advance(x, y, yaw, kappa, v * dt / substeps)
-            s, d, _err = world.road_frame(Pose(x, y, yaw), s)
-            if abs(d) > INTERVENTION_DISTANCE_M:
-                interventions += 1
-                p = world.pose(s)  # a person takes over and puts the car back on the centre line
-                x, y, yaw = p.x, p.y, p.yaw
-                d = 0.0
-        offsets.append(d)
-        t += dt
-        travelled += v * dt
-    return DriveLog(offsets, steering, interventions, t, travelled)
+        step = sim.step(kappa)
+        offsets.append(step.lateral_offset_m)
+        if abs(step.lateral_offset_m) > INTERVENTION_DISTANCE_M:
+            step = sim.intervene()
+    return DriveLog(offsets, steering, sim.interventions, sim.t, sim.distance)
 
 
 def closed_loop(

@@ -107,6 +107,24 @@ def generate(
     return train_set, val_set
 
 
+def cached_generate(
+    path: Path, recipe: ShipRecipe, workers: int, progress: bool
+) -> tuple[SampleSet, SampleSet]:
+    """`generate`, with the samples kept in `path` so a resumed rebuild does not render again."""
+    import torch
+
+    if path.exists():
+        blob = torch.load(path, weights_only=False)
+        if blob.get("recipe") == recipe.to_dict():
+            return blob["train"], blob["val"]
+    train_set, val_set = generate(recipe, workers, progress)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save({"recipe": recipe.to_dict(), "train": train_set, "val": val_set}, tmp)
+    os.replace(tmp, path)
+    return train_set, val_set
+
+
 def rebuild_shipped(
     out: str | os.PathLike | None = None,
     steps: int | None = None,
@@ -124,7 +142,7 @@ def rebuild_shipped(
         r = ShipRecipe(**{**r.to_dict(), "steps": steps})
     out = Path(out or "runs/ship")
     t0 = time.monotonic()
-    train_set, val_set = generate(r, workers, progress)
+    train_set, val_set = cached_generate(out / "samples.pt", r, workers, progress)
     t_data = time.monotonic() - t0
     print(
         f"rendered {len(train_set)} training and {len(val_set)} validation samples in {t_data:.0f} s",

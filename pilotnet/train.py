@@ -11,6 +11,7 @@ checkpoint and resumed gives the same weights as an uninterrupted one. The outpu
 
 from __future__ import annotations
 
+import copy
 import csv
 import math
 import os
@@ -48,7 +49,7 @@ class TrainConfig:
     seed: int = 0
     eval_every: int = 200  # steps between validation passes (and CSV rows)
     checkpoint_every_s: float = 60.0  # wall time between checkpoints
-    label_scale: float = 20.0  # the loss is MSE of (1/r * scale): O(1) targets, same optimum
+    label_scale: float = 64.0  # the network trains on 1/r * scale (see `fold_output_scale`)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -113,11 +114,35 @@ def predict(model: nn.Module, inputs: torch.Tensor, batch_size: int = 256) -> to
     return torch.cat(out) if out else torch.zeros(0)
 
 
-def validate(model: nn.Module, samples: SampleSet) -> dict:
-    """MSE, MAE and RMSE of 1/r on a sample set (unweighted: every validation frame counts once)."""
+def fold_output_scale(model: PilotNet, factor: float) -> PilotNet:
+    """Multiply the network's output by `factor` exactly, by scaling the last linear layer in place.
+
+    Training targets are 1/r * label_scale (std ~0.5 instead of ~0.01): Adam's steps are about lr
+    in parameter units whatever the loss scale, so with raw 1/r targets the last layers overshoot
+    the tiny outputs and kill ReLUs. Saved checkpoints fold 1/label_scale back into the last layer
+    (a power of two, so folding and unfolding are exact), so every file predicts 1/r in 1/m.
+    """
+    last = model.head[-1]
+    with torch.no_grad():
+        last.weight.mul_(factor)
+        last.bias.mul_(factor)
+    return model
+
+
+def exported(model: PilotNet, scale: float) -> PilotNet:
+    """A copy of a model in training units that predicts 1/r in 1/m, in eval mode."""
+    out = copy.deepcopy(model)
+    return fold_output_scale(out, 1.0 / scale).eval()
+
+
+def validate(model: nn.Module, samples: SampleSet, scale: float = 1.0) -> dict:
+    """MSE, MAE and RMSE of 1/r on a sample set (unweighted: every validation frame counts once).
+
+    `scale`: the model's outputs are 1/r * scale (a model in training units).
+    """
     if len(samples) == 0:
         return {"val_loss": float("nan"), "val_mae": float("nan"), "val_rmse": float("nan")}
-    err = predict(model, samples.inputs) - samples.labels
+    err = predict(model, samples.inputs) / scale - samples.labels
     mse = float((err**2).mean())
     return {"val_loss": mse, "val_mae": float(err.abs().mean()), "val_rmse": math.sqrt(mse)}
 
@@ -181,6 +206,7 @@ def train(
     """
     cfg = config or TrainConfig()
     roi = roi or Roi()
+    scale = cfg.label_scale
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / "checkpoint.pt"
@@ -193,6 +219,7 @@ def train(
     step, history, elapsed_before = 0, [], 0.0
     if resume and ckpt_path.exists():
         step, history, elapsed_before = _restore(ckpt_path, model, opt, cfg)
+        fold_output_scale(model, scale)  # the file holds 1/m weights; train in scaled units
     resumed_from = step
     prov = {"train_samples": len(train_set), "val_samples": len(val_set), **(provenance or {})}
 
@@ -209,7 +236,7 @@ def train(
         p = {**prov, "steps": step, "train_config": cfg.to_dict()}
         if history:
             p["final_val"] = {k: history[-1][k] for k in ("val_loss", "val_mae", "val_rmse")}
-        save_checkpoint(path, model, roi, p, extra)
+        save_checkpoint(path, exported(model, scale), roi, p, extra)
 
     t0 = time.monotonic()
     last_save = t0
@@ -225,7 +252,7 @@ def train(
                 group["lr"] = lr_at(step, cfg)
             idx = batch_indices(weights, cfg.batch_size, cfg.seed, step)
             x, y = make_batch(train_set, idx, cfg.mirror, cfg.seed, step)  # (B,3,66,200), (B,1)
-            loss = loss_fn(model(x) * cfg.label_scale, y * cfg.label_scale)
+            loss = loss_fn(model(x), y * cfg.label_scale)  # (B, 1) in training units
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -237,7 +264,7 @@ def train(
                 row = {
                     "step": step,
                     "train_loss": running / n_running,
-                    **validate(model, val_set),
+                    **validate(model, val_set, scale),
                     "lr": lr_at(step - 1, cfg),
                     "elapsed_s": round(elapsed_before + time.monotonic() - t0, 2),
                 }
@@ -261,9 +288,8 @@ def train(
         plot_losses(out / "losses.png", history)
     if step >= cfg.steps:
         save(out / "model.pt", False)
-    model.eval()
     seconds = elapsed_before + time.monotonic() - t0
-    return TrainResult(model, out, history, step, resumed_from, seconds)
+    return TrainResult(exported(model, scale), out, history, step, resumed_from, seconds)
 
 
 def _restore(path: Path, model: PilotNet, opt: torch.optim.Optimizer, cfg: TrainConfig):

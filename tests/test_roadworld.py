@@ -10,7 +10,7 @@ import torch
 
 pytest.importorskip("pilotnet.sim.render")
 
-from pilotnet.roadworld import START_S, advance, drive_world, lane_label, world_samples  # noqa: E402
+from pilotnet.roadworld import START_S, drive_world, lane_label, world_samples  # noqa: E402
 from pilotnet.sim.camera import Camera  # noqa: E402
 from pilotnet.sim.road import Centreline  # noqa: E402
 from pilotnet.sim.world import Lighting, RoadStyle, World  # noqa: E402
@@ -42,15 +42,6 @@ def test_lane_label_signs_and_size():
     assert lane_label(0.01, 0.0, 0.0, 10.0) == pytest.approx(0.01)
 
 
-def test_advance_follows_a_circle_exactly():
-    """Driving a quarter circle of radius 20 m in 7 uneven pieces ends at (20, 20) heading pi/2."""
-    x, y, yaw = 0.0, 0.0, 0.0
-    pieces = np.array([1, 3, 2, 5, 1, 4, 2], float)
-    for p in pieces / pieces.sum() * (math.pi / 2 * 20):
-        x, y, yaw = advance(x, y, yaw, 1 / 20, p)
-    assert (x, y, yaw) == pytest.approx((20.0, 20.0, math.pi / 2))
-
-
 def test_straight_road_no_steering_no_interventions():
     """Steering 0 on a straight road: the car stays on the centre line; autonomy would be 100%."""
     log = drive_world(Constant(0.0), flat_world(), SMALL, SMALL.default_roi(), 100.0)
@@ -64,11 +55,13 @@ def test_constant_turn_on_a_straight_road_intervenes_every_sqrt_2_over_kappa_met
     """Steering 1/20 m: 1 m off centre after about sqrt(2 * 1 m * 20 m) = 6.3 m, then reset, and again."""
     kappa = 0.05
     log = drive_world(
-        Constant(kappa), flat_world(), SMALL, SMALL.default_roi(), 126.0, fps=10.0, substeps=10
+        Constant(kappa), flat_world(), SMALL, SMALL.default_roi(), 126.0, fps=100.0
     )
-    # 1 m off after an arc of length 20 * acos(1 - 1/20) = 6.35 m; checks happen every 0.1 m.
-    per = 20 * math.acos(1 - 1 / 20)
-    assert log.interventions == pytest.approx(log.distance_m / per, rel=0.05)
+    # 1 m off after an arc of 20 * acos(1 - 1/20) = 6.35 m; frames (checks) come every 0.1 m, so
+    # the check after 64 frames (6.4 m) is the first one past 1 m.
+    step = flat_world().speed_mps / 100.0
+    per = math.ceil(20 * math.acos(1 - 1 / 20) / step) * step
+    assert log.interventions == math.floor(log.distance_m / per + 1e-9) == 19
 
 
 def test_world_samples_labels_come_from_the_rendered_pose():

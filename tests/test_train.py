@@ -145,3 +145,21 @@ def test_validate_by_hand():
     m = validate(Const(), s)
     assert m["val_mae"] == pytest.approx((0 + 0.01 + 0.02 + 0) / 4)
     assert m["val_rmse"] == pytest.approx(math.sqrt((0.01**2 + 0.02**2) / 4))
+
+
+def test_output_scale_folds_exactly():
+    """Folding 1/64 into the last layer divides every output by 64 exactly; unfolding restores it."""
+    from pilotnet.model import PilotNet
+    from pilotnet.train import exported, fold_output_scale
+
+    torch.manual_seed(0)
+    m = PilotNet().eval()
+    x = torch.rand(3, 3, 66, 200) * 255
+    y = m(x)
+    e = exported(m, 64.0)
+    assert torch.equal(e(x), y / 64.0)  # a power of two: scaling commutes with rounding
+    fold_output_scale(e, 64.0)
+    assert all(
+        torch.equal(a, b)
+        for a, b in zip(e.state_dict().values(), m.state_dict().values(), strict=True)
+    )
