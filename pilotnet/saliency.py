@@ -28,6 +28,7 @@ parameter `.grad` fields and grad mode are left as they were, and hooks are remo
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import torch
@@ -128,7 +129,10 @@ def grad_cam(model: nn.Module, x: torch.Tensor, sign: str = "abs") -> SaliencyRe
     """Grad-CAM on the output of the last Conv2d + ReLU layer, upsampled to the input size."""
     _conv, relu = conv_relu_layers(model)[-1]
     acts: list[torch.Tensor] = []
-    hook = relu.register_forward_hook(lambda _m, _i, out: acts.append(out))
+    caller = threading.get_ident()  # hooks fire for every thread: keep only this call's pass
+    hook = relu.register_forward_hook(
+        lambda _m, _i, out: acts.append(out) if threading.get_ident() == caller else None
+    )
     try:
         with torch.enable_grad():
             xi = x.detach().clone().requires_grad_(True)  # so the graph reaches the layer

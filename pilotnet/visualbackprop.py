@@ -14,6 +14,7 @@ what keeps VisualBackProp under a few percent of the forward pass.
 
 from __future__ import annotations
 
+import threading
 import weakref
 from dataclasses import dataclass
 from functools import lru_cache
@@ -124,10 +125,15 @@ def visual_backprop(model: nn.Module, images: torch.Tensor) -> VisualBackPropRes
     """
     pairs, levels = _levels(model)
     averaged: list[torch.Tensor] = []
-    hooks = [
-        relu.register_forward_hook(lambda _m, _i, out: averaged.append(out.mean(1, keepdim=True)))
-        for _conv, relu in pairs
-    ]
+    caller = threading.get_ident()
+
+    def keep_mean(_module: nn.Module, _inputs: tuple, out: torch.Tensor) -> None:
+        # Hooks fire for every thread's forward pass; keep only this call's, so two threads
+        # explaining one shared model (the explorer's tabs) never mix their maps.
+        if threading.get_ident() == caller:
+            averaged.append(out.mean(1, keepdim=True))  # (B, 1, h, w)
+
+    hooks = [relu.register_forward_hook(keep_mean) for _conv, relu in pairs]
     try:
         output = model(images)  # (B, 1)
     finally:

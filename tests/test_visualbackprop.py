@@ -272,3 +272,31 @@ def test_replacing_a_layer_after_a_first_call_is_picked_up():
     torch.testing.assert_close(
         visual_backprop(model, x).mask[:, 0].double(), mask, rtol=1e-4, atol=1e-5
     )
+
+
+def test_threads_sharing_one_model_get_their_own_maps():
+    """Concurrent calls on one model (explorer tabs) each get exactly their own images' masks."""
+    import threading
+
+    model = trained_looking_pilotnet(5)
+    inputs = [torch.rand(2, 3, 66, 200) * 255 for _ in range(4)]
+    expected = [visual_backprop(model, x).mask for x in inputs]
+    got: dict[int, list[torch.Tensor]] = {i: [] for i in range(4)}
+    errors: list[BaseException] = []
+
+    def work(i: int) -> None:
+        try:
+            for _ in range(5):
+                got[i].append(visual_backprop(model, inputs[i]).mask)
+        except BaseException as e:  # surfaced below: a thread's exception is otherwise lost
+            errors.append(e)
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    for i in range(4):
+        for mask in got[i]:
+            torch.testing.assert_close(mask, expected[i])
