@@ -38,7 +38,7 @@ def _bev_maps(camera: GroundCamera) -> tuple[np.ndarray, np.ndarray]:
 
 
 def birds_eye(image: np.ndarray, camera: GroundCamera) -> np.ndarray:
-    """uint8 (H, W, 3) camera image -> uint8 (rows, cols, 3) view of the ground from above."""
+    """(H, W, 3) camera image or (H, W) mask -> the same seen from above, (rows, cols[, 3])."""
     mx, my = _bev_maps(camera)
     return cv2.remap(
         image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(40, 40, 44)
@@ -82,11 +82,17 @@ class RoadScene:
         client.camera.up_direction = (0.0, 0.0, 1.0)
 
     def update(
-        self, camera: GroundCamera, overlay: np.ndarray, predicted: float, driver: float | None
+        self,
+        camera: GroundCamera,
+        frame: np.ndarray,
+        mask_frame: np.ndarray,
+        predicted: float,
+        driver: float | None,
     ) -> None:
         """Ground image from the camera frame with its saliency overlay, the frustum and the paths."""
         sc = self.client.scene
-        bev = birds_eye(overlay, camera)
+        # Warp frame and mask separately and overlay at the (small) ground image's size.
+        bev = draw.overlay_mask(birds_eye(frame, camera), birds_eye(mask_frame, camera))
         rows, cols = bev.shape[:2]
         length, width = rows / PX_PER_M, cols / PX_PER_M
         # Image plane: local +x (image right) = world -y, local +y (image up) = world +x.

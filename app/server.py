@@ -8,6 +8,8 @@ always ends on the final value (see docs/browser-testing.md for the measurements
 
 from __future__ import annotations
 
+import collections
+import copy
 import dataclasses
 import tempfile
 import threading
@@ -46,6 +48,8 @@ FIGURE_LABELS = {
     "Shift data (CSV)": "shift_csv",
     "All of them (zip)": "all",
 }
+SCENE_PLAYBACK_HZ = 10.0  # the 3D view's ground image is the heavier message
+SETTLE_S = 0.15  # quiet time after a new frame before the secondary panels are computed
 MAX_PUSH_HZ = 40.0  # the browser shows ~30 images/s; more only builds a queue
 JPEG_QUALITY = 85
 
@@ -98,6 +102,9 @@ class Explorer:
     ):
         self.model = model.eval()
         self.model_label = model_label
+        # One thread per forward pass: each tab has its own render and curve workers, and a
+        # PilotNet forward is tiny (27 M multiply-adds), so intra-op threads only contend.
+        torch.set_num_threads(1)
         self.catalog: list[RecordingInfo] = build_catalog(paths)
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         # The share button is the only part of the client that reaches the internet.
@@ -108,6 +115,7 @@ class Explorer:
             brand_color=(42, 125, 42),
         )
         self.sessions: dict[int, ClientSession] = {}
+        self.recent_stats: collections.deque = collections.deque(maxlen=16)  # of closed tabs
         self._lock = threading.Lock()
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)
@@ -132,6 +140,7 @@ class Explorer:
             session = self.sessions.pop(client.client_id, None)
         if session is not None:
             session.close()
+            self.recent_stats.append({k: list(v) for k, v in session.stats.items()})
 
     def stop(self) -> None:
         with self._lock:
@@ -163,6 +172,7 @@ class ClientSession:
         self._analysis_key: tuple | None = None
         self._analysis: FrameAnalysis | None = None
         self._layers_key: tuple | None = None
+        self._monitor_key: tuple | None = None
         self._shift_key: tuple | None = None
         self._class1_key: tuple | None = None
         self._class1: np.ndarray | None = None
@@ -170,8 +180,21 @@ class ClientSession:
         self._scene_time = 0.0
         self.curves = CurveWorker(explorer.model, self._dirty.set)
         self._quiet = False  # set while the worker moves a slider itself (playback)
+        self._render_started = 0.0
         self._next_tick = 0.0
         self._export_thread: threading.Thread | None = None
+        self._panel_job: tuple | None = None
+        self._panel_wake = threading.Event()
+        self._panel_model = copy.deepcopy(explorer.model).eval()  # the panels' own forward passes
+        self._panels = threading.Thread(
+            target=self._run_panels, name=f"panels-{client.client_id}", daemon=True
+        )
+        self._changed_at = time.monotonic()
+        # Server-side timings (ms) for the benchmark: input -> monitor pushed, and compute only.
+        self.stats: dict[str, collections.deque] = {
+            "input_to_push_ms": collections.deque(maxlen=500),
+            "monitor_ms": collections.deque(maxlen=500),
+        }
         self._build_gui()
         self.scene = RoadScene(client)
 
@@ -181,11 +204,16 @@ class ClientSession:
         with self._lock:
             for k, v in changes.items():
                 setattr(self.state, k, v)
+            self._changed_at = time.monotonic()
         self._dirty.set()
 
     def snapshot(self) -> ViewState:
         with self._lock:
             return dataclasses.replace(self.state)
+
+    def _snapshot_timed(self) -> tuple[ViewState, float]:
+        with self._lock:
+            return dataclasses.replace(self.state), self._changed_at
 
     # ---- GUI ---------------------------------------------------------------------------------
     def _build_gui(self) -> None:
@@ -501,10 +529,12 @@ class ClientSession:
     def start(self) -> None:
         self._dirty.set()
         self._worker.start()
+        self._panels.start()
 
     def close(self) -> None:
         self._closed.set()
         self._dirty.set()
+        self._panel_wake.set()
         self.curves.close()
         for rec in self._recordings.values():
             try:
@@ -527,7 +557,9 @@ class ClientSession:
             if wait > 0:
                 time.sleep(wait)
             try:
-                self.render(self.snapshot())
+                state, changed_at = self._snapshot_timed()
+                self._render_started = changed_at
+                self.render(state)
             except Exception as e:  # a bug must not kill the tab's worker
                 traceback.print_exc()
                 self.rendered.error = f"{type(e).__name__}: {e}"
@@ -583,6 +615,7 @@ class ClientSession:
 
     def render(self, s: ViewState) -> None:
         """Compute the view for state `s` and push it; secondary panels only when nothing is pending."""
+        t_begin = time.monotonic()
         cat = self.explorer.catalog
         if not cat:
             self._show_placeholder("no recordings: pass files or folders to `pilotnet serve`")
@@ -609,44 +642,74 @@ class ClientSession:
         assert a is not None
         h, w = a.frame.shape[:2]
         camera = GroundCamera.from_recording(rec, w, h)
-        t0 = getattr(rec, "start_ns", None)
-        t_s = (frame.timestamp_ns - (t0 if t0 is not None else _first_ns(rec))) / 1e9
-        finfo = FrameInfo(info.name, s.frame, len(rec), t_s, frame.steering, camera.assumed)
-        img = monitor.compose_monitor(a, camera, finfo)
-        with self.client.atomic():
-            self.gui_monitor.image = img
-            self.gui_time.content = (
-                f"t = {t_s:.2f} s of {info.duration_s:.2f} s, frame {s.frame + 1} of {len(rec)}"
-            )
-        self.rendered = dataclasses.replace(
-            self.rendered,
-            monitor=img,
-            prediction=a.prediction,
-            analysis=a,
-            state=s,
-            renders=self.rendered.renders + 1,
-            error=None,
-        )
+        if key != self._monitor_key:
+            t_s = (frame.timestamp_ns - _first_ns(rec)) / 1e9
+            finfo = FrameInfo(info.name, s.frame, len(rec), t_s, frame.steering, camera.assumed)
+            img = monitor.compose_monitor(a, camera, finfo)
+            with self.client.atomic():
+                self.gui_monitor.image = img
+                self.gui_time.content = (
+                    f"t = {t_s:.2f} s of {info.duration_s:.2f} s, frame {s.frame + 1} of {len(rec)}"
+                )
+            self._monitor_key = key
+            done = time.monotonic()
+            self.stats["monitor_ms"].append(1000 * (done - t_begin))
+            self.stats["input_to_push_ms"].append(1000 * (done - self._render_started))
+            r = self.rendered  # updated in place: the panel worker writes other fields
+            r.monitor, r.prediction, r.analysis, r.error = img, a.prediction, a, None
+        self.rendered.state = s
+        self.rendered.renders += 1
         now = time.monotonic()
-        scene_key = (key, frame.steering)
-        if scene_key != self._scene_key and (not s.playing or now - self._scene_time > 0.1):
-            # The 3D view at most 10 times a second during playback: it is the heavier message.
-            overlay = monitor.draw.overlay_mask(a.frame, a.mask_frame)
-            self.scene.update(camera, overlay, a.prediction, frame.steering)
-            self._scene_key, self._scene_time = scene_key, now
-        if s.playing or self._frame_changed_since(s):
-            return  # the next frame is waiting: keep the monitor responsive
-        layers_key = (key, s.layer_step)
-        if layers_key != self._layers_key:
-            layers = monitor.compose_layers(a, s.layer_step)
-            self.gui_layers.image = layers
-            self.rendered.layers = layers
-            self._layers_key = layers_key
-        self._render_shift(s, key, a)
+        if s.playing:
+            if key != self._scene_key and now - self._scene_time > 1.0 / SCENE_PLAYBACK_HZ:
+                self._update_scene(key, a, camera, frame.steering)
+            return  # the other panels are for the paused view
+        with self._lock:
+            self._panel_job = (s, key, a, camera, frame.steering)
+        self._panel_wake.set()
 
-    def _frame_changed_since(self, s: ViewState) -> bool:
-        n = self.snapshot()
-        return (n.recording, n.frame, n.method) != (s.recording, s.frame, s.method)
+    def _run_panels(self) -> None:
+        """The second worker: 3D view, layers and shift test for the latest paused state.
+
+        It runs beside the monitor's worker, so a new frame is never held up by these panels;
+        after a frame change it first waits SETTLE_S for more input (the user may be scrubbing).
+        """
+        last_key = None
+        while not self._closed.is_set():
+            self._panel_wake.wait()
+            self._panel_wake.clear()
+            if self._closed.is_set():
+                return
+            with self._lock:
+                job = self._panel_job
+            if job is None:
+                continue
+            if job[1] != last_key:
+                while self._panel_wake.wait(SETTLE_S):  # scrubbing: wait for a quiet moment
+                    self._panel_wake.clear()
+                    if self._closed.is_set():
+                        return
+                with self._lock:
+                    job = self._panel_job
+            s, key, a, camera, driver = job
+            try:
+                if key != self._scene_key:
+                    self._update_scene(key, a, camera, driver)
+                layers_key = (key, s.layer_step)
+                if layers_key != self._layers_key:
+                    layers = monitor.compose_layers(a, s.layer_step)
+                    self.gui_layers.image = layers
+                    self.rendered.layers = layers
+                    self._layers_key = layers_key
+                self._render_shift(s, key, a)
+            except Exception as e:  # a bug must not kill the tab's panels
+                traceback.print_exc()
+                self.rendered.error = f"{type(e).__name__}: {e}"
+            last_key = key
+
+    def _update_scene(self, key: tuple, a: FrameAnalysis, camera: GroundCamera, driver) -> None:
+        self.scene.update(camera, a.frame, a.mask_frame, a.prediction, driver)
+        self._scene_key, self._scene_time = key, time.monotonic()
 
     def _render_shift(self, s: ViewState, key: tuple, a: FrameAnalysis) -> None:
         """The shift-test panel: test image at the sliders' shifts, curves when they are ready."""
@@ -665,7 +728,7 @@ class ClientSession:
         img, outline = shifted_test_image(
             a.frame, self._class1, a.roi, s.class1_shift, s.class2_shift, s.whole_shift
         )
-        steering = predict_roi(self.analyzer.model, img)
+        steering = predict_roi(self._panel_model, img)
         current = {"class1": s.class1_shift, "class2": s.class2_shift, "whole": s.whole_shift}
         if isinstance(res, str) or res is None:
             shifts = curves = None
@@ -690,7 +753,5 @@ class ClientSession:
 
 
 def _first_ns(rec) -> int:
-    try:
-        return int(rec[0].timestamp_ns)
-    except Exception:
-        return 0
+    """Log time of the first frame (timestamps without decoding any image)."""
+    return int(rec.timestamps_ns[0]) if len(rec) else 0

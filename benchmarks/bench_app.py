@@ -1,0 +1,293 @@
+"""Explorer speed in a real headless Chromium, against a bare viser app in the same run.
+
+    .venv/bin/python benchmarks/bench_app.py [--moves 40] [--seconds 6] [--model FILE|untrained]
+
+Three measurements, each also on a baseline app that only pushes a precomputed image of the same
+size as the monitor (so the browser's own cost, tens of milliseconds with software rendering,
+is in both and the ratio says what the explorer adds):
+
+1. slider latency: a "Frame" slider step (key press dispatched in the page) until the new image
+   is in the page, p50 and p95 over `--moves` steps, 960x540 frames, model and saliency included;
+2. playback: images per second arriving in the page while playing at 30 frames/s;
+3. four tabs scrubbing at once: images per second per tab.
+
+Prints one table with absolute numbers and explorer/baseline ratios. Targets (issue 5): latency
+within 1.2x of the baseline at p50 and p95, playback >= 25 frames/s, four tabs >= 15 frames/s each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = [
+    "--disable-background-timer-throttling",
+    "--disable-renderer-backgrounding",
+    "--disable-backgrounding-occluded-windows",
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+VIEWPORT = {"width": 1600, "height": 1000}
+
+# In-page instrumentation: time of every new GUI image (a new blob: URL on an <img>).
+OBSERVE_JS = """() => {
+  window.__img = {times: [], seen: new Set()};
+  const note = (el) => {
+    if (el && el.tagName === 'IMG' && el.src.startsWith('blob:') && !window.__img.seen.has(el.src)) {
+      window.__img.seen.add(el.src); window.__img.times.push(performance.now());
+    }
+  };
+  new MutationObserver((muts) => {
+    for (const m of muts) {
+      if (m.type === 'attributes') note(m.target);
+      for (const n of m.addedNodes || []) { if (n.querySelectorAll) { note(n); n.querySelectorAll('img').forEach(note); } }
+    }
+  }).observe(document.body, {attributes: true, attributeFilter: ['src'], childList: true, subtree: true});
+  document.querySelectorAll("img[src^='blob:']").forEach((i) => window.__img.seen.add(i.src));
+}"""
+
+# Press ArrowRight on the slider `id` and wait for the next new image; repeat; return latencies (ms).
+LATENCY_JS = """async ([id, n, gapMs, key]) => {
+  const thumb = document.querySelector(`[id="${id}"] [role=slider]`);
+  const out = [];
+  for (let i = 0; i < n; i++) {
+    const before = window.__img.times.length;
+    const t0 = performance.now();
+    thumb.dispatchEvent(new KeyboardEvent('keydown', {key: key, code: key, bubbles: true}));
+    const t1 = await new Promise((resolve) => {
+      const poll = () => {
+        if (window.__img.times.length > before) resolve(window.__img.times[before]);
+        else if (performance.now() - t0 > 5000) resolve(NaN);
+        else setTimeout(poll, 1);
+      };
+      poll();
+    });
+    out.push(t1 - t0);
+    await new Promise((r) => setTimeout(r, gapMs));
+  }
+  return out;
+}"""
+
+# Keep pressing ArrowRight every `everyMs` for `ms`; return the number of new images meanwhile.
+SCRUB_JS = """async ([id, ms, everyMs]) => {
+  const thumb = document.querySelector(`[id="${id}"] [role=slider]`);
+  const before = window.__img.times.length;
+  const t0 = performance.now();
+  let right = true;
+  while (performance.now() - t0 < ms) {
+    const v = Number(thumb.getAttribute('aria-valuenow')), max = Number(thumb.getAttribute('aria-valuemax'));
+    if (v >= max) right = false; if (v <= 0) right = true;
+    const key = right ? 'ArrowRight' : 'ArrowLeft';
+    thumb.dispatchEvent(new KeyboardEvent('keydown', {key: key, code: key, bubbles: true}));
+    await new Promise((r) => setTimeout(r, everyMs));
+  }
+  return (window.__img.times.length - before) / ((performance.now() - t0) / 1000);
+}"""
+
+COUNT_JS = """async (ms) => {
+  const before = window.__img.times.length; const t0 = performance.now();
+  await new Promise((r) => setTimeout(r, ms));
+  return (window.__img.times.length - before) / ((performance.now() - t0) / 1000);
+}"""
+
+
+class Baseline:
+    """A bare viser app: a "Frame" slider whose callback pushes one of two precomputed images."""
+
+    def __init__(self, size: tuple[int, int]):
+        import viser
+
+        self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        self.server.gui.configure_theme(show_share_button=False)
+        rng = np.random.default_rng(0)
+        h, w = size
+        # Smooth content so the JPEG costs what a camera image costs, not what noise costs.
+        base = (rng.random((h // 8, w // 8, 3)) * 255).astype(np.uint8)
+        import cv2
+
+        big = cv2.resize(base, (w, h), interpolation=cv2.INTER_CUBIC)
+        self.images = [big, np.ascontiguousarray(big[:, ::-1])]
+        self.server.on_client_connect(self._connect)
+        self.playing: dict[int, threading.Event] = {}
+        self.play_boxes: list = []
+
+    def _connect(self, client) -> None:
+        gui = client.gui
+        slider = gui.add_slider("Frame", min=0, max=200, step=1, initial_value=0)
+        play = gui.add_checkbox("Play", initial_value=False)
+        self.play_boxes.append(play)
+        img = gui.add_image(self.images[0], format="jpeg", jpeg_quality=85)
+        stop = threading.Event()
+
+        @slider.on_update
+        def _(_e) -> None:
+            img.image = self.images[int(slider.value) % 2]
+
+        def loop() -> None:
+            i = 0
+            while not stop.is_set():
+                if play.value:
+                    i += 1
+                    img.image = self.images[i % 2]
+                time.sleep(1 / 30)
+
+        threading.Thread(target=loop, daemon=True).start()
+        self.playing[client.client_id] = stop
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.server.get_port()}"
+
+    def stop(self) -> None:
+        for e in self.playing.values():
+            e.set()
+        self.server.stop()
+
+
+def open_page(browser, url: str):
+    ctx = browser.new_context(viewport=VIEWPORT)
+    page = ctx.new_page()
+    page.goto(url)
+    page.wait_for_function("() => !document.body.innerText.includes('Connecting...')")
+    page.wait_for_function(
+        "() => document.querySelectorAll(\"img[src^='blob:']\").length > 0", timeout=60000
+    )
+    time.sleep(1.0)  # first images and the initial scene settle
+    page.evaluate(OBSERVE_JS)
+    return page
+
+
+def slider_id(page, label: str) -> str:
+    return page.locator("label", has_text=label).first.get_attribute("for")
+
+
+def measure(browser, url: str, moves: int, seconds: float, play) -> dict:
+    page = open_page(browser, url)
+    sid = slider_id(page, "Frame")
+    lat = np.array(page.evaluate(LATENCY_JS, [sid, moves, 120, "ArrowRight"]), float)
+    play(True)
+    time.sleep(0.5)
+    fps = page.evaluate(COUNT_JS, int(seconds * 1000))
+    play(False)
+    time.sleep(0.5)
+    page.context.close()
+    pages = [open_page(browser, url) for _ in range(4)]
+    rates: list[float] = [0.0] * 4
+    # Four tabs at once: start a scrub in every page, then collect (the promises run concurrently).
+    for p in pages:
+        p.evaluate(
+            f"() => {{ window.__scrub = ({SCRUB_JS})([{slider_id(p, 'Frame')!r}, {int(seconds * 1000)}, 20]); }}"
+        )
+    for k, p in enumerate(pages):
+        rates[k] = float(p.evaluate("() => window.__scrub"))
+    for p in pages:
+        p.context.close()
+    return {
+        "p50": float(np.nanpercentile(lat, 50)),
+        "p95": float(np.nanpercentile(lat, 95)),
+        "lost": int(np.isnan(lat).sum()),
+        "fps": float(fps),
+        "tabs": rates,
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--moves", type=int, default=40)
+    ap.add_argument("--seconds", type=float, default=6.0)
+    ap.add_argument("--model", default="untrained", help="checkpoint, or 'untrained' (default)")
+    ap.add_argument("--frames", type=int, default=150, help="frames in the generated 960x540 log")
+    args = ap.parse_args()
+
+    from app_helpers import write_drive
+    from playwright.sync_api import sync_playwright
+
+    from app import server as app_server
+    from pilotnet.commands.serve import resolve_model
+
+    model, label = resolve_model(None if args.model == "shipped" else args.model)
+    with tempfile.TemporaryDirectory() as tmp:
+        log = write_drive(Path(tmp) / "bench.mcap", args.frames)
+        explorer = app_server.Explorer([log], model, port=0)
+
+        def explorer_play(on: bool) -> None:
+            for s in list(explorer.sessions.values()):
+                s.gui_fps.value = 30
+                s.gui_play.value = on
+
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            ours = measure(browser, explorer.url, args.moves, args.seconds, explorer_play)
+            time.sleep(0.5)
+            server_stats = list(explorer.recent_stats)
+            explorer.stop()
+            mon_shape = (836, 960)
+            base = Baseline(mon_shape)
+
+            def base_play(on: bool) -> None:
+                for box in base.play_boxes:
+                    box.value = on
+
+            theirs = measure(browser, base.url, args.moves, args.seconds, base_play)
+            base.stop()
+            browser.close()
+
+    def row(name, a, b, unit, fmt="{:.1f}"):
+        ratio = a / b if b else float("nan")
+        print(
+            f"| {name:<34} | {fmt.format(a):>10} {unit:<5} | {fmt.format(b):>10} {unit:<5} | {ratio:>6.2f} |"
+        )
+
+    print(f"\nmodel: {label}; frames 960x540, monitor image {mon_shape[1]}x{mon_shape[0]} JPEG q85")
+    print("| measurement                        |   explorer       |   bare viser     | ratio  |")
+    print("|------------------------------------|------------------|------------------|--------|")
+    row("Frame slider -> new image, p50", ours["p50"], theirs["p50"], "ms")
+    row("Frame slider -> new image, p95", ours["p95"], theirs["p95"], "ms")
+    row("playback at 30 fps, images/s", ours["fps"], theirs["fps"], "1/s")
+    for k in range(4):
+        row(f"4 tabs scrubbing: tab {k + 1}, images/s", ours["tabs"][k], theirs["tabs"][k], "1/s")
+    if server_stats:
+        push = np.array(server_stats[0]["input_to_push_ms"][1:], float)
+        comp = np.array(server_stats[0]["monitor_ms"][1:], float)
+        if push.size:
+            print(
+                f"explorer server side, first tab: input -> monitor pushed p50 "
+                f"{np.percentile(push, 50):.1f} ms, p95 {np.percentile(push, 95):.1f} ms; "
+                f"compute p50 {np.percentile(comp, 50):.1f} ms, p95 {np.percentile(comp, 95):.1f} ms"
+            )
+    print(
+        f"(slider steps without a new image within 5 s: explorer {ours['lost']}, baseline {theirs['lost']})"
+    )
+    ok = (
+        ours["p50"] <= 1.2 * theirs["p50"]
+        and ours["p95"] <= 1.2 * theirs["p95"]
+        and ours["fps"] >= 25
+        and min(ours["tabs"]) >= 15
+    )
+    print(
+        "targets (p50, p95 <= 1.2x baseline; playback >= 25/s; 4 tabs >= 15/s each):",
+        "met" if ok else "NOT met",
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
