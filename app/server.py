@@ -311,6 +311,7 @@ class ClientSession:
         self.panel.set_width(monitor.WIDTH + 40)
         gui.main_panel.dock_right()  # the 3D view gets the middle, between monitor and controls
         self._wire_callbacks()
+        self._sync_roi_controls()
 
     def _recordings_table(self) -> str:
         rows = "".join(
@@ -382,6 +383,40 @@ class ClientSession:
             self.gui_frame.value = 0
             self.gui_range.max = max(1, info.frames - 1)
             self.gui_range.value = (0, max(1, info.frames - 1))
+        finally:
+            self._quiet = False
+        self._sync_roi_controls()
+
+    def _sync_roi_controls(self) -> None:
+        """Show the ROI in force for the selected log; editable only when the log carries none."""
+        info = self._info()
+        if info is None or info.error:
+            return
+        if info.log_roi is not None:
+            roi, editable = info.log_roi, False
+            note = "This log carries its own ROI (shown; not editable)."
+        else:
+            try:
+                side = read_sidecar_roi(info.path)
+            except PilotNetError:
+                side = None
+            roi, editable = side or self.analyzer.roi, True
+            note = (
+                f"No ROI in this log: {'your saved ROI' if side else 'the model default'} is used. "
+                f"Move the sliders; saving writes `{info.path.name}.roi.json` next to the log."
+            )
+        self._quiet = True
+        try:
+            for h, v in (
+                (self.gui_roi_left, roi.left),
+                (self.gui_roi_top, roi.top),
+                (self.gui_roi_width, roi.width),
+                (self.gui_roi_height, roi.height),
+            ):
+                h.value = round(float(v), 2)
+                h.disabled = not editable
+            self.gui_roi_save.disabled = not editable
+            self.gui_roi_note.content = note
         finally:
             self._quiet = False
 
