@@ -681,6 +681,8 @@ class ClientSession:
             t_s = (frame.timestamp_ns - _first_ns(rec)) / 1e9
             finfo = FrameInfo(info.name, s.frame, len(rec), t_s, frame.steering, camera.assumed)
             img = monitor.compose_monitor(a, camera, finfo)
+            if self._closed.is_set():
+                return  # the tab went away while we computed
             with self.client.atomic():
                 self.gui_monitor.image = img
                 self.gui_time.content = (
@@ -727,6 +729,8 @@ class ClientSession:
                 with self._lock:
                     job = self._panel_job
             s, key, a, camera, driver = job
+            if self._closed.is_set():
+                return
             try:
                 if key != self._scene_key:
                     self._update_scene(key, a, camera, driver)
