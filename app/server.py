@@ -39,6 +39,7 @@ from app.scene import RoadScene
 from app.shiftview import CurveRequest, CurveWorker, class1_of, predict_roi, shifted_test_image
 from pilotnet.errors import PilotNetError
 from pilotnet.preprocess import Roi
+from pilotnet.shift import DEFAULT_CLASS1_SHARE
 
 FIGURE_LABELS = {
     "Mask creation (Fig. 3)": "mask_creation",
@@ -66,7 +67,7 @@ class ViewState:
     class1_shift: int = 0  # network pixels
     class2_shift: int = 0
     whole_shift: int = 0
-    auto_threshold: bool = True  # the library's default: the top 5% of the ROI is salient
+    auto_threshold: bool = True  # the library's default: Class 1 covers a fixed share of the ROI
     threshold: float = 0.5
     dilation_px: int = 30
     layer_step: int = 5
@@ -248,7 +249,8 @@ class ClientSession:
                 "Whole-image shift", min=-40, max=40, step=1, initial_value=0
             )
             self.gui_auto = gui.add_checkbox(
-                "Auto threshold (top 5% of the ROI)", initial_value=True
+                f"Auto threshold (Class 1 = {DEFAULT_CLASS1_SHARE:.0%} of the ROI)",
+                initial_value=True,
             )
             self.gui_threshold = gui.add_slider(
                 "Threshold", min=0.05, max=0.95, step=0.05, initial_value=0.5, disabled=True
