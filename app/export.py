@@ -257,11 +257,12 @@ def figure_bytes(
     model: torch.nn.Module,
     a: FrameAnalysis,
     shift_result=None,
+    shift: int | None = None,
 ) -> tuple[bytes, str]:
     """One paper figure of the analysed frame as file bytes, with its extension.
 
     kind: one of FIGURE_KINDS ("all" gives a zip of the four figures and the CSV). The shift test
-    is run when no `shift_result` is passed.
+    is run when no `shift_result` is passed; `shift` is the Class 1 shift the ROI panels show.
     """
     from pilotnet import figures
     from pilotnet.shift import shift_test
@@ -282,7 +283,7 @@ def figure_bytes(
         elif k == "salient_objects":
             fig = figures.salient_objects_figure(a.frame, a.mask_frame, a.roi, a.method)
         elif k == "roi_panels":
-            fig = figures.roi_panels_figure(a.frame, shift_result)
+            fig = figures.roi_panels_figure(a.frame, shift_result, shift or None)
         else:
             fig = figures.steering_vs_shift_figure(shift_result)
         buf = io.BytesIO()

@@ -490,14 +490,20 @@ class ClientSession:
         )
         try:
             data, ext = figure_bytes(
-                kind, fmt, self.curves.model, a, res if not isinstance(res, str) else None
+                kind,
+                fmt,
+                self.curves.model,
+                a,
+                res if not isinstance(res, str) else None,
+                shift=s.class1_shift,
             )
         except Exception as e:
             note.remove()
             target.add_notification("Export failed", f"{type(e).__name__}: {e}", color="red")
             return
         note.remove()
-        target.send_file_download(self.export_name(kind, ext), data, save_immediately=True)
+        name = self.export_name("figures" if kind == "all" else kind, ext)
+        target.send_file_download(name, data, save_immediately=True)
 
     def _start_export(self, kind: str) -> None:
         """Video or analysed log over the frame range, in a thread, with the progress bar."""
