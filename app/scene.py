@@ -45,6 +45,15 @@ def birds_eye(image: np.ndarray, camera: GroundCamera) -> np.ndarray:
     )
 
 
+def _box_edges(lo: tuple[float, float, float], hi: tuple[float, float, float]) -> np.ndarray:
+    """(12, 2, 3) end points of the edges of an axis-aligned box."""
+    corners = np.array(
+        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+    )
+    edges = [(i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1]
+    return np.stack([corners[[i, j]] for i, j in edges])
+
+
 def _quat(matrix: np.ndarray) -> np.ndarray:
     return vtf.SO3.from_matrix(matrix).wxyz
 
@@ -74,7 +83,14 @@ class RoadScene:
             section_size=5.0,
             plane="xy",
         )
-        sc.add_box("/car", color=(60, 60, 70), dimensions=(4.5, 1.8, 1.4), position=(-1.6, 0, 0.7))
+        # The car as a wireframe outline: a lit mesh makes the client redraw continuously, which
+        # costs a core of software rendering in a browser without a GPU.
+        sc.add_line_segments(
+            "/car",
+            _box_edges((-3.85, -0.9, 0.0), (0.65, 0.9, 1.4)),
+            colors=(60, 60, 70),
+            thickness=0.06,
+        )
         self._frustum: viser.CameraFrustumHandle | None = None
         self._camera: GroundCamera | None = None
         client.camera.position = (-12.0, 0.0, 30.0)
