@@ -1,0 +1,83 @@
+"""`pilotnet serve` and `pilotnet export` on the command line: models, errors, outputs."""
+
+from __future__ import annotations
+
+import cv2
+import pytest
+import torch
+from app_helpers import write_drive
+
+from pilotnet.cli import build_parser, main
+from pilotnet.commands.serve import resolve_model
+from pilotnet.errors import CheckpointError
+
+
+def test_untrained_model_is_seeded_and_says_so():
+    a, label = resolve_model("untrained")
+    b, _ = resolve_model("untrained")
+    assert "untrained" in label
+    for (ka, va), (_kb, vb) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
+        assert torch.equal(va, vb), ka
+
+
+def test_a_missing_model_file_is_a_one_line_error_naming_it(tmp_path):
+    with pytest.raises(CheckpointError, match="nope.pt: no such file"):
+        resolve_model(str(tmp_path / "nope.pt"))
+
+
+def test_serve_help_offers_the_untrained_model(capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["serve", "--help"])
+    out = capsys.readouterr().out
+    assert "--model FILE" in out and "untrained" in out and "--port" in out
+
+
+def test_export_monitor_writes_a_png_and_refuses_to_overwrite(tmp_path, capsys):
+    log = write_drive(tmp_path / "d.mcap", 3)
+    out = tmp_path / "m.png"
+    assert (
+        main(
+            [
+                "export",
+                "monitor",
+                str(log),
+                "--frame",
+                "1",
+                "--model",
+                "untrained",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    img = cv2.imread(str(out))
+    assert img is not None and img.shape[1] == 960
+    assert (
+        main(
+            [
+                "export",
+                "monitor",
+                str(log),
+                "--frame",
+                "1",
+                "--model",
+                "untrained",
+                "--out",
+                str(out),
+            ]
+        )
+        == 1
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "m.png: already exists" in err[0]
+
+
+def test_export_rejects_frames_outside_the_log(tmp_path, capsys):
+    log = write_drive(tmp_path / "d.mcap", 3)
+    assert (
+        main(["export", "video", str(log), "--start", "1", "--end", "7", "--model", "untrained"])
+        == 1
+    )
+    assert "outside the log's frames 0..2" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.mcap"]
