@@ -180,11 +180,10 @@ def compose_layers(a: FrameAnalysis, step: int, width: int = WIDTH) -> np.ndarra
     step = int(np.clip(step, 0, n))
     gap = 8
     cw = (width - gap) // 2
-    rows = [label_bar("Averaged feature maps", cw).astype(np.uint8)]
     rows = [
         np.concatenate(
             [
-                label_bar("Averaged feature map", cw),
+                label_bar("Averaged feature map (VisualBackProp)", cw),
                 draw.canvas(24, gap),
                 label_bar("Intermediate mask", cw),
             ],

@@ -105,6 +105,7 @@ class Explorer:
         self.model_label = model_label
         # One thread per forward pass: each tab has its own render and curve workers, and a
         # PilotNet forward is tiny (27 M multiply-adds), so intra-op threads only contend.
+        self._torch_threads = torch.get_num_threads()
         torch.set_num_threads(1)
         self.catalog: list[RecordingInfo] = build_catalog(paths)
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
@@ -150,6 +151,7 @@ class Explorer:
         for s in sessions:
             s.close()
         self.server.stop()
+        torch.set_num_threads(self._torch_threads)  # the process may go on (tests, `demo`)
 
 
 class ClientSession:
