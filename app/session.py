@@ -1,0 +1,630 @@
+"""One browser tab: its state, its callbacks, and the two workers that render its views.
+
+Slider callbacks only write the new value into the tab's `ViewState` and wake the render worker;
+the worker takes the latest state, computes, and pushes the monitor, at most `MAX_PUSH_HZ` times
+per second. Dragging a slider therefore never queues renders, and the image always ends on the
+final value. A second worker draws the 3D view, the layers and the shift test once the frame
+stays put, so they never hold up the next frame (docs/browser-testing.md has the measurements).
+"""
+
+from __future__ import annotations
+
+import collections
+import copy
+import dataclasses
+import tempfile
+import threading
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import viser
+
+from app import monitor
+from app.analysis import DEFAULT_METHOD, Analyzer, FrameAnalysis
+from app.catalog import RecordingInfo, read_sidecar_roi, write_sidecar_roi
+from app.controls import FIGURE_LABELS, Controls
+from app.export import (
+    analysed_name,
+    export_analysed,
+    export_video,
+    figure_bytes,
+    png_bytes,
+    video_name,
+)
+from app.geometry import GroundCamera
+from app.monitor import FrameInfo
+from app.scene import RoadScene
+from app.shiftview import CurveRequest, CurveWorker, class1_of, predict_roi, shifted_test_image
+from pilotnet.errors import PilotNetError
+from pilotnet.preprocess import Roi
+
+if TYPE_CHECKING:
+    from app.server import Explorer
+
+SCENE_PLAYBACK_HZ = 10.0  # the 3D view's ground image is the heavier message
+SETTLE_S = 0.15  # quiet time after a new frame before the secondary panels are computed
+MAX_PUSH_HZ = 40.0  # the browser shows ~30 images/s; more only builds a queue
+
+
+@dataclass
+class ViewState:
+    """Everything one tab's view depends on; copied as a snapshot by the render worker."""
+
+    recording: int = 0  # index into the catalog
+    frame: int = 0
+    method: str = DEFAULT_METHOD
+    playing: bool = False
+    fps: float = 10.0
+    class1_shift: int = 0  # network pixels
+    class2_shift: int = 0
+    whole_shift: int = 0
+    auto_threshold: bool = True  # the library's default: Class 1 covers a fixed share of the ROI
+    threshold: float = 0.5
+    dilation_px: int = 30
+    layer_step: int = 5
+    roi_override: Roi | None = None  # the user's ROI for a log that carries none
+
+
+@dataclass
+class Rendered:
+    """What the worker last pushed: kept for "Export figure" and for the tests."""
+
+    monitor: np.ndarray | None = None
+    layers: np.ndarray | None = None
+    shift: np.ndarray | None = None
+    shift_steering: float | None = None
+    prediction: float | None = None
+    analysis: FrameAnalysis | None = None
+    state: ViewState | None = None
+    renders: int = 0
+    error: str | None = None
+
+
+class ClientSession(Controls):
+    """One browser tab: its GUI handles, its state, its recordings and its render worker."""
+
+    def __init__(self, explorer: Explorer, client: viser.ClientHandle):
+        self.explorer = explorer
+        self.client = client
+        first_ok = next((i for i, r in enumerate(explorer.catalog) if not r.error), 0)
+        self.state = ViewState(recording=first_ok)
+        self.rendered = Rendered()
+        self.analyzer = Analyzer(explorer.model)
+        self._lock = threading.Lock()
+        self._dirty = threading.Event()
+        self._closed = threading.Event()
+        self._worker = threading.Thread(
+            target=self._run, name=f"render-{client.client_id}", daemon=True
+        )
+        self._recordings: dict[int, object] = {}  # catalog index -> open Recording
+        self._failed: dict[int, str] = {}
+        self._analysis_key: tuple | None = None
+        self._analysis: FrameAnalysis | None = None
+        self._layers_key: tuple | None = None
+        self._monitor_key: tuple | None = None
+        self._shift_key: tuple | None = None
+        self._class1_key: tuple | None = None
+        self._class1: np.ndarray | None = None
+        self._scene_key: tuple | None = None
+        self._scene_time = 0.0
+        self.curves = CurveWorker(explorer.model, self._dirty.set)
+        self._quiet = False  # set while the worker moves a slider itself (playback)
+        self._render_started = 0.0
+        self._next_tick = 0.0
+        self._export_thread: threading.Thread | None = None
+        self._panel_job: tuple | None = None
+        self._panel_wake = threading.Event()
+        self._panel_model = copy.deepcopy(explorer.model).eval()  # the panels' own forward passes
+        self._panels = threading.Thread(
+            target=self._run_panels, name=f"panels-{client.client_id}", daemon=True
+        )
+        self._changed_at = time.monotonic()
+        # Server-side timings (ms) for the benchmark: input -> monitor pushed, and compute only.
+        self.stats: dict[str, collections.deque] = {
+            "input_to_push_ms": collections.deque(maxlen=500),
+            "monitor_ms": collections.deque(maxlen=500),
+        }
+        self._build_gui()
+        self._wire_callbacks()
+        self._sync_roi_controls()
+        self.scene = RoadScene(client)
+
+    # ---- state -------------------------------------------------------------------------------
+    def update(self, **changes) -> None:
+        """Apply GUI changes to the state and wake the worker; nothing heavy runs here."""
+        with self._lock:
+            for k, v in changes.items():
+                setattr(self.state, k, v)
+            self._changed_at = time.monotonic()
+        self._dirty.set()
+
+    def snapshot(self) -> ViewState:
+        with self._lock:
+            return dataclasses.replace(self.state)
+
+    def _snapshot_timed(self) -> tuple[ViewState, float]:
+        with self._lock:
+            return dataclasses.replace(self.state), self._changed_at
+
+    # ---- GUI ---------------------------------------------------------------------------------
+    def _wire_callbacks(self) -> None:
+        def on(handle, fn):
+            handle.on_update(lambda _event: None if self._quiet else fn())
+
+        on(self.gui_frame, lambda: self.update(frame=int(self.gui_frame.value)))
+        on(self.gui_method, lambda: self.update(method=str(self.gui_method.value)))
+        on(self.gui_c1, lambda: self.update(class1_shift=int(self.gui_c1.value)))
+        on(self.gui_c2, lambda: self.update(class2_shift=int(self.gui_c2.value)))
+        on(self.gui_whole, lambda: self.update(whole_shift=int(self.gui_whole.value)))
+        on(self.gui_threshold, lambda: self.update(threshold=float(self.gui_threshold.value)))
+        on(self.gui_auto, self._toggle_auto)
+        on(self.gui_dilation, lambda: self.update(dilation_px=int(self.gui_dilation.value)))
+        on(self.gui_step, lambda: self.update(layer_step=int(self.gui_step.value)))
+        on(self.gui_fps, lambda: self.update(fps=float(self.gui_fps.value)))
+        on(self.gui_play, self._toggle_play)
+        on(self.gui_recording, self._select_recording)
+        for h in (self.gui_roi_left, self.gui_roi_top, self.gui_roi_width, self.gui_roi_height):
+            on(h, self._roi_moved)
+        self.gui_steps.on_click(lambda event: self._step(str(event.target.value)))
+        self.gui_roi_save.on_click(lambda event: self._save_roi(event.client))
+        self.gui_export.on_click(lambda event: self._export_figure(event.client))
+        self.gui_fig_export.on_click(lambda event: self._export_paper_figure(event.client))
+        self.gui_video.on_click(lambda event: self._start_export("video"))
+        self.gui_analysed.on_click(lambda event: self._start_export("analysed"))
+
+    def _toggle_auto(self) -> None:
+        self.gui_threshold.disabled = bool(self.gui_auto.value)
+        self.update(auto_threshold=bool(self.gui_auto.value))
+
+    def _toggle_play(self) -> None:
+        self._next_tick = time.monotonic()
+        self.update(playing=bool(self.gui_play.value))
+
+    def _step(self, which: str) -> None:
+        n = self._frame_count()
+        delta = {"<<": -10, "<": -1, ">": 1, ">>": 10}[which]
+        self.gui_frame.value = int(np.clip(self.snapshot().frame + delta, 0, max(0, n - 1)))
+
+    def _frame_count(self) -> int:
+        s = self.snapshot()
+        cat = self.explorer.catalog
+        return cat[s.recording].frames if 0 <= s.recording < len(cat) else 0
+
+    def _select_recording(self) -> None:
+        labels = [i.label() for i in self.explorer.catalog]
+        value = str(self.gui_recording.value)
+        if value not in labels:
+            return
+        idx = labels.index(value)
+        info = self.explorer.catalog[idx]
+        self.update(recording=idx, frame=0, roi_override=None, playing=False)
+        self._quiet = True
+        try:
+            self.gui_play.value = False
+            self.gui_frame.max = max(1, info.frames - 1)
+            self.gui_frame.value = 0
+            self.gui_range.max = max(1, info.frames - 1)
+            self.gui_range.value = (0, max(1, info.frames - 1))
+        finally:
+            self._quiet = False
+        self._sync_roi_controls()
+
+    def _sync_roi_controls(self) -> None:
+        """Show the ROI in force for the selected log; editable only when the log carries none."""
+        info = self._info()
+        if info is None or info.error:
+            return
+        if info.log_roi is not None:
+            roi, editable = info.log_roi, False
+            note = "This log carries its own ROI (shown; not editable)."
+        else:
+            try:
+                side = read_sidecar_roi(info.path)
+            except PilotNetError:
+                side = None
+            roi, editable = side or self.analyzer.roi, True
+            note = (
+                f"No ROI in this log: {'your saved ROI' if side else 'the model default'} is used. "
+                f"Move the sliders; saving writes `{info.path.name}.roi.json` next to the log."
+            )
+        self._quiet = True
+        try:
+            for h, v in (
+                (self.gui_roi_left, roi.left),
+                (self.gui_roi_top, roi.top),
+                (self.gui_roi_width, roi.width),
+                (self.gui_roi_height, roi.height),
+            ):
+                h.value = round(float(v), 2)
+                h.disabled = not editable
+            self.gui_roi_save.disabled = not editable
+            self.gui_roi_note.content = note
+        finally:
+            self._quiet = False
+
+    def _roi_moved(self) -> None:
+        info = self._info()
+        if info is None or info.log_roi is not None:
+            return  # the log's own ROI is not editable
+        left, top = float(self.gui_roi_left.value), float(self.gui_roi_top.value)
+        width = min(float(self.gui_roi_width.value), 1.0 - left)
+        height = min(float(self.gui_roi_height.value), 1.0 - top)
+        try:
+            self.update(roi_override=Roi(left, top, width, height))
+        except ValueError:
+            pass
+
+    def _save_roi(self, client: viser.ClientHandle | None) -> None:
+        info, roi = self._info(), self.snapshot().roi_override
+        target = client or self.client
+        if info is None or roi is None:
+            target.add_notification(
+                "Nothing to save", "Move the ROI sliders first.", auto_close_seconds=4
+            )
+            return
+        try:
+            side = write_sidecar_roi(info.path, roi)
+        except OSError as e:
+            target.add_notification("ROI not saved", f"{info.path}: {e}", color="red")
+            return
+        target.add_notification("ROI saved", str(side), auto_close_seconds=4)
+
+    def _info(self) -> RecordingInfo | None:
+        s = self.snapshot()
+        cat = self.explorer.catalog
+        return cat[s.recording] if 0 <= s.recording < len(cat) else None
+
+    # ---- export ------------------------------------------------------------------------------
+    def export_name(self, kind: str, ext: str) -> str:
+        s = self.rendered.state or self.snapshot()
+        info = self._info()
+        stem = Path(info.name).stem if info else "frame"
+        return f"{stem}_frame{s.frame:05d}_{s.method}_{kind}.{ext}"
+
+    def _export_figure(self, client: viser.ClientHandle | None) -> None:
+        img = self.rendered.monitor
+        target = client or self.client
+        if img is None:
+            target.add_notification(
+                "Nothing to export yet", "The monitor has not rendered.", auto_close_seconds=4
+            )
+            return
+        target.send_file_download(
+            self.export_name("monitor", "png"), png_bytes(img), save_immediately=True
+        )
+
+    def _export_paper_figure(self, client: viser.ClientHandle | None) -> None:
+        target = client or self.client
+        a, s = self.rendered.analysis, self.rendered.state
+        if a is None or s is None:
+            target.add_notification(
+                "Nothing to export yet", "The monitor has not rendered.", auto_close_seconds=4
+            )
+            return
+        kind = FIGURE_LABELS[str(self.gui_fig_kind.value)]
+        fmt = str(self.gui_fig_format.value)
+        threshold = None if s.auto_threshold else s.threshold
+        res = self.curves.get(CurveRequest(self._analysis_key, threshold, s.dilation_px))
+        note = target.add_notification(
+            "Exporting", f"{kind} as {fmt} ...", loading=True, with_close_button=False
+        )
+        try:
+            data, ext = figure_bytes(
+                kind,
+                fmt,
+                self.curves.model,
+                a,
+                res if not isinstance(res, str) else None,
+                shift=s.class1_shift,
+            )
+        except Exception as e:
+            note.remove()
+            target.add_notification("Export failed", f"{type(e).__name__}: {e}", color="red")
+            return
+        note.remove()
+        name = self.export_name("figures" if kind == "all" else kind, ext)
+        target.send_file_download(name, data, save_immediately=True)
+
+    def _start_export(self, kind: str) -> None:
+        """Video or analysed log over the frame range, in a thread, with the progress bar."""
+        if self._export_thread is not None and self._export_thread.is_alive():
+            self.client.add_notification(
+                "Export running", "Wait for the current export.", auto_close_seconds=4
+            )
+            return
+        info = self._info()
+        if info is None or info.error:
+            self.client.add_notification(
+                "Nothing to export", "Open a readable recording first.", auto_close_seconds=4
+            )
+            return
+        lo, hi = (int(v) for v in self.gui_range.value)
+        hi = min(hi, info.frames - 1)
+        method = self.snapshot().method
+        self._export_thread = threading.Thread(
+            target=self._run_export, args=(kind, info, lo, hi, method), daemon=True
+        )
+        self._export_thread.start()
+
+    def _run_export(self, kind: str, info: RecordingInfo, lo: int, hi: int, method: str) -> None:
+        bar = self.gui_progress
+        bar.value, bar.visible, bar.animated = 0.0, True, True
+
+        def progress(done: int, total: int) -> None:
+            bar.value = 100.0 * done / max(1, total)
+
+        try:
+            with tempfile.TemporaryDirectory(prefix="pilotnet-export-") as tmp:
+                if kind == "video":
+                    name = video_name(info.name, lo, hi, method)
+                    path = export_video(
+                        info.path,
+                        Path(tmp) / name,
+                        self.curves.model,
+                        lo,
+                        hi,
+                        method,
+                        progress=progress,
+                    )
+                else:
+                    name = analysed_name(info.name, lo, hi, method)
+                    path = export_analysed(
+                        info.path,
+                        Path(tmp) / name,
+                        self.curves.model,
+                        lo,
+                        hi,
+                        method,
+                        progress=progress,
+                    )
+                data = path.read_bytes()
+            self.client.send_file_download(name, data, save_immediately=True)
+            self.client.add_notification(
+                "Export done", f"{name} ({len(data) / 1e6:.1f} MB)", auto_close_seconds=6
+            )
+        except Exception as e:  # reported to the user; the temporary folder is already gone
+            traceback.print_exc()
+            self.client.add_notification("Export failed", f"{type(e).__name__}: {e}", color="red")
+        finally:
+            bar.visible = False
+
+    # ---- worker ------------------------------------------------------------------------------
+    def start(self) -> None:
+        self._dirty.set()
+        self._worker.start()
+        self._panels.start()
+
+    def close(self) -> None:
+        self._closed.set()
+        self._dirty.set()
+        self._panel_wake.set()
+        self.curves.close()
+        for rec in self._recordings.values():
+            try:
+                rec.close()  # type: ignore[attr-defined]
+            except Exception:
+                pass
+
+    def _run(self) -> None:
+        last_push = 0.0
+        while not self._closed.is_set():
+            s = self.snapshot()
+            timeout = max(0.0, self._next_tick - time.monotonic()) if s.playing else None
+            self._dirty.wait(timeout)
+            if self._closed.is_set():
+                break
+            self._dirty.clear()
+            if s.playing and time.monotonic() >= self._next_tick:
+                self._advance()
+            wait = 1.0 / MAX_PUSH_HZ - (time.monotonic() - last_push)
+            if wait > 0:
+                time.sleep(wait)
+            try:
+                state, changed_at = self._snapshot_timed()
+                self._render_started = changed_at
+                self.render(state)
+            except Exception as e:  # a bug must not kill the tab's worker
+                traceback.print_exc()
+                self.rendered.error = f"{type(e).__name__}: {e}"
+            last_push = time.monotonic()
+
+    def _advance(self) -> None:
+        s = self.snapshot()
+        n = self._frame_count()
+        nxt = s.frame + 1 if s.frame + 1 < n else 0
+        self._next_tick = max(self._next_tick + 1.0 / s.fps, time.monotonic() - 0.5)
+        self.update(frame=nxt)
+        self._quiet = True
+        try:
+            self.gui_frame.value = nxt
+        finally:
+            self._quiet = False
+
+    def _open(self, idx: int):
+        """This tab's open Recording for catalog entry `idx`; raises PilotNetError with the reason."""
+        if idx in self._recordings:
+            return self._recordings[idx]
+        info = self.explorer.catalog[idx]
+        if info.error:
+            raise PilotNetError(info.error)
+        from pilotnet.recordings import open_recording
+
+        rec = open_recording(info.path)
+        self._recordings[idx] = rec
+        return rec
+
+    def _roi_for(self, info: RecordingInfo, s: ViewState) -> Roi:
+        if info.log_roi is not None:
+            return info.log_roi
+        if s.roi_override is not None:
+            return s.roi_override
+        try:
+            side = read_sidecar_roi(info.path)
+        except PilotNetError as e:
+            self._notify_once(str(e), "ROI sidecar ignored")
+            side = None
+        return side or self.analyzer.roi
+
+    def _notify_once(self, reason: str, title: str) -> None:
+        if self._failed.get(hash(title + reason)) is None:
+            self._failed[hash(title + reason)] = reason
+            self.client.add_notification(title, reason, color="red", with_close_button=True)
+
+    def _show_placeholder(self, reason: str) -> None:
+        if self._closed.is_set():
+            return
+        img = monitor.placeholder(reason)
+        self.gui_monitor.image = img
+        self.rendered.monitor = img
+        self.rendered.error = reason
+
+    def render(self, s: ViewState) -> None:
+        """Compute the view for state `s` and push it; secondary panels only when nothing is pending."""
+        t_begin = time.monotonic()
+        cat = self.explorer.catalog
+        if not cat:
+            self._show_placeholder("no recordings: pass files or folders to `pilotnet serve`")
+            return
+        info = cat[s.recording]
+        try:
+            rec = self._open(s.recording)
+        except PilotNetError as e:
+            self._notify_once(str(e), "Recording cannot be opened")
+            self._show_placeholder(str(e))
+            return
+        roi = self._roi_for(info, s)
+        key = (s.recording, s.frame, s.method, roi)
+        if key != self._analysis_key:
+            try:
+                frame = rec[s.frame]
+            except PilotNetError as e:  # a corrupt frame: placeholder with the reason, keep serving
+                self._show_placeholder(f"frame {s.frame}: {e}")
+                return
+            self._frame = frame
+            self._analysis = self.analyzer.analyse(frame.image, roi, s.method)
+            self._analysis_key = key
+        a, frame = self._analysis, self._frame
+        assert a is not None
+        h, w = a.frame.shape[:2]
+        camera = GroundCamera.from_recording(rec, w, h)
+        if key != self._monitor_key:
+            t_s = (frame.timestamp_ns - _first_ns(rec)) / 1e9
+            finfo = FrameInfo(info.name, s.frame, len(rec), t_s, frame.steering, camera.assumed)
+            img = monitor.compose_monitor(a, camera, finfo)
+            if self._closed.is_set():
+                return  # the tab went away while we computed
+            with self.client.atomic():
+                self.gui_monitor.image = img
+                self.gui_time.content = (
+                    f"t = {t_s:.2f} s of {info.duration_s:.2f} s, frame {s.frame + 1} of {len(rec)}"
+                )
+            self._monitor_key = key
+            done = time.monotonic()
+            self.stats["monitor_ms"].append(1000 * (done - t_begin))
+            self.stats["input_to_push_ms"].append(1000 * (done - self._render_started))
+            r = self.rendered  # updated in place: the panel worker writes other fields
+            r.monitor, r.prediction, r.analysis, r.error = img, a.prediction, a, None
+        self.rendered.state = s
+        self.rendered.renders += 1
+        now = time.monotonic()
+        if s.playing:
+            if key != self._scene_key and now - self._scene_time > 1.0 / SCENE_PLAYBACK_HZ:
+                self._update_scene(key, a, camera, frame.steering)
+            return  # the other panels are for the paused view
+        with self._lock:
+            self._panel_job = (s, key, a, camera, frame.steering)
+        self._panel_wake.set()
+
+    def _run_panels(self) -> None:
+        """The second worker: 3D view, layers and shift test for the latest paused state.
+
+        It runs beside the monitor's worker, so a new frame is never held up by these panels;
+        after a frame change it first waits SETTLE_S for more input (the user may be scrubbing).
+        """
+        last_key = None
+        while not self._closed.is_set():
+            self._panel_wake.wait()
+            self._panel_wake.clear()
+            if self._closed.is_set():
+                return
+            with self._lock:
+                job = self._panel_job
+            if job is None:
+                continue
+            if job[1] != last_key:
+                while self._panel_wake.wait(SETTLE_S):  # scrubbing: wait for a quiet moment
+                    self._panel_wake.clear()
+                    if self._closed.is_set():
+                        return
+                with self._lock:
+                    job = self._panel_job
+            s, key, a, camera, driver = job
+            if self._closed.is_set():
+                return
+            try:
+                if key != self._scene_key:
+                    self._update_scene(key, a, camera, driver)
+                layers_key = (key, s.layer_step)
+                if layers_key != self._layers_key:
+                    layers = monitor.compose_layers(a, s.layer_step)
+                    self.gui_layers.image = layers
+                    self.rendered.layers = layers
+                    self._layers_key = layers_key
+                self._render_shift(s, key, a)
+            except Exception as e:  # a bug must not kill the tab's panels
+                traceback.print_exc()
+                self.rendered.error = f"{type(e).__name__}: {e}"
+            last_key = key
+
+    def _update_scene(self, key: tuple, a: FrameAnalysis, camera: GroundCamera, driver) -> None:
+        self.scene.update(camera, a.frame, a.mask_frame, a.prediction, driver)
+        self._scene_key, self._scene_time = key, time.monotonic()
+
+    def _render_shift(self, s: ViewState, key: tuple, a: FrameAnalysis) -> None:
+        """The shift-test panel: test image at the sliders' shifts, curves when they are ready."""
+        threshold = None if s.auto_threshold else s.threshold
+        req = CurveRequest(key, threshold, s.dilation_px)
+        res = self.curves.get(req)
+        if res is None:
+            self.curves.request(req, a.frame, a.roi, s.method)
+        shift_key = (req, s.class1_shift, s.class2_shift, s.whole_shift, res is None)
+        if shift_key == self._shift_key:
+            return
+        if (key, threshold, s.dilation_px) != self._class1_key:
+            self._class1 = class1_of(a.mask_frame, a.roi, threshold, s.dilation_px)
+            self._class1_key = (key, threshold, s.dilation_px)
+        assert self._class1 is not None
+        img, outline = shifted_test_image(
+            a.frame, self._class1, a.roi, s.class1_shift, s.class2_shift, s.whole_shift
+        )
+        steering = predict_roi(self._panel_model, img)
+        current = {"class1": s.class1_shift, "class2": s.class2_shift, "whole": s.whole_shift}
+        if isinstance(res, str) or res is None:
+            shifts = curves = None
+            caption = ""
+            pending = res or "computing the steering-vs-shift curves ..."
+        else:
+            shifts = res.shifts
+            curves = {"class1": res.class1, "class2": res.class2, "whole": res.whole}
+            f = res.fidelity
+            caption = (
+                f"threshold {res.threshold:.2f}, dilation {res.dilation_px} px: "
+                f"Class 1 slope {f.class1_rel:+.2f} x whole, Class 2 {f.class2_rel:+.2f} x whole"
+            )
+            pending = ""
+        panel = monitor.compose_shift(
+            img, outline, steering, shifts, curves, current, caption, pending_text=pending
+        )
+        self.gui_shift.image = panel
+        self.rendered.shift = panel
+        self.rendered.shift_steering = steering
+        self._shift_key = shift_key
+
+
+def _first_ns(rec) -> int:
+    """Log time of the first frame (timestamps without decoding any image)."""
+    return int(rec.timestamps_ns[0]) if len(rec) else 0
