@@ -571,6 +571,8 @@ class ClientSession(Controls):
                 layers_key = (key, s.layer_step)
                 if layers_key != self._layers_key:
                     layers = monitor.compose_layers(a, s.layer_step)
+                    if self._closed.is_set():
+                        return
                     self.gui_layers.image = layers
                     self.rendered.layers = layers
                     self._layers_key = layers_key
@@ -619,6 +621,8 @@ class ClientSession(Controls):
         panel = monitor.compose_shift(
             img, outline, steering, shifts, curves, current, caption, pending_text=pending
         )
+        if self._closed.is_set():
+            return
         self.gui_shift.image = panel
         self.rendered.shift = panel
         self.rendered.shift_steering = steering
