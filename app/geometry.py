@@ -2,8 +2,8 @@
 
 The vehicle frame has x forward, y to the left, z up, origin on the ground below the camera (as in
 pilotnet/sim/camera.py). A pinhole camera sits at height `height_m`, pitched down by `pitch_rad`.
-A log may carry its calibration (the "pilotnet" metadata's `calibration`: intrinsics plus
-mount_height_m and pitch_deg, or a CameraCalibration topic with intrinsics only); otherwise a
+A log may carry its calibration (the "pilotnet" metadata's `camera_mount`: intrinsics plus
+mount_height_m and pitch_deg; or intrinsics only, in `calibration` or a CameraCalibration topic); otherwise a
 typical dash camera is assumed (60 degree horizontal field of view, 1.5 m high, level) and the GUI
 says so.
 """
@@ -74,12 +74,17 @@ class GroundCamera:
     def from_recording(cls, rec, width: int, height: int) -> GroundCamera:
         """The calibration a `pilotnet.recordings.Recording` carries (metadata, then topic)."""
         meta = getattr(rec, "metadata", {}) or {}
-        text = meta.get("pilotnet", {}).get("calibration") if isinstance(meta, dict) else None
-        if text:
+        record = meta.get("pilotnet", {}) if isinstance(meta, dict) else {}
+        # "camera_mount" (the road world's: intrinsics plus height and pitch) says more than
+        # "calibration" (intrinsics only, as foxglove.CameraCalibration has them).
+        for key in ("camera_mount", "calibration"):
+            text = record.get(key)
+            if not text:
+                continue
             try:
                 return cls.from_calibration(json.loads(text), width, height)
             except ValueError:
-                pass
+                continue
         try:
             cal = rec.calibration
         except Exception:  # a foreign calibration message must not stop the monitor

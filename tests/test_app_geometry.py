@@ -66,3 +66,28 @@ def test_zero_curvature_is_straight_ahead():
     pts = arc_points(0.0, length_m=10.0, n=5, start_m=2.0)
     np.testing.assert_array_equal(pts[:, 1], 0.0)
     np.testing.assert_allclose(pts[:, 0], [2, 4, 6, 8, 10])
+
+
+def test_a_logs_camera_mount_wins_over_bare_intrinsics():
+    """The road world stores intrinsics + mounting in `camera_mount`: the 3D view uses those."""
+    import json
+    from types import SimpleNamespace
+
+    cam = Camera(width=640, height=360, hfov_deg=60.0, mount_height_m=1.4, pitch_deg=4.0)
+    bare = {"width": 640, "height": 360, "K": [cam.fx, 0, 320, 0, cam.fy, 180, 0, 0, 1]}
+    rec = SimpleNamespace(
+        metadata={
+            "pilotnet": {
+                "calibration": json.dumps(bare),
+                "camera_mount": json.dumps(cam.calibration()),
+            }
+        },
+        calibration=None,
+    )
+    g = GroundCamera.from_recording(rec, 640, 360)
+    assert not g.assumed and g.height_m == 1.4 and g.pitch_rad == pytest.approx(cam.pitch_rad)
+    only_k = SimpleNamespace(
+        metadata={"pilotnet": {"calibration": json.dumps(bare)}}, calibration=None
+    )
+    g2 = GroundCamera.from_recording(only_k, 640, 360)
+    assert g2.assumed and g2.fx == pytest.approx(cam.fx), "intrinsics kept, mounting assumed"
