@@ -40,8 +40,9 @@ def _bev_maps(camera: GroundCamera) -> tuple[np.ndarray, np.ndarray]:
 def birds_eye(image: np.ndarray, camera: GroundCamera) -> np.ndarray:
     """(H, W, 3) camera image or (H, W) mask -> the same seen from above, (rows, cols[, 3])."""
     mx, my = _bev_maps(camera)
+    border = (40, 40, 44) if image.ndim == 3 else 0  # dark grey road beyond the view, mask 0
     return cv2.remap(
-        image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(40, 40, 44)
+        image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=border
     )
 
 
@@ -125,6 +126,12 @@ class RoadScene:
                 position=(AHEAD_M[0] + length / 2, 0.0, 0.0),
             )
             if camera != self._camera:
+                note = (
+                    "camera assumed (60 deg FOV, 1.5 m high, level): the log has no mounting"
+                    if camera.assumed
+                    else "camera from the log's calibration"
+                )
+                sc.add_label("/note", note, position=(AHEAD_M[1] + 2.0, 0.0, 0.0))
                 vfov = 2 * math.atan(camera.height / 2 / camera.fy)
                 self._frustum = sc.add_camera_frustum(
                     "/camera",
