@@ -23,8 +23,9 @@ def test_ground_image_samples_the_pixel_each_road_point_projects_to():
         yc = SIDE_M - (c + 0.5) / PX_PER_M
         uv, _ = cam.project(np.array([[xc, yc, 0.0]]))
         pu, pv = uv[0]
-        assert abs(bev_u[r, c] - pu) < 0.01
-        assert abs(bev_v[r, c] - pv) < 0.01
+        # cv2.remap interpolates in fixed point, 1/32 pixel steps.
+        assert abs(bev_u[r, c] - pu) < 0.05
+        assert abs(bev_v[r, c] - pv) < 0.05
 
 
 def test_road_outside_the_camera_view_is_masked_out():
