@@ -18,6 +18,7 @@ within 1.2x of the baseline at p50 and p95, playback >= 25 frames/s, four tabs >
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import threading
@@ -256,7 +257,11 @@ def main() -> int:
             f"| {name:<34} | {fmt.format(a):>10} {unit:<5} | {fmt.format(b):>10} {unit:<5} | {ratio:>6.2f} |"
         )
 
+    load = os.getloadavg()[0]
     print(f"\nmodel: {label}; frames 960x540, monitor image {mon_shape[1]}x{mon_shape[0]} JPEG q85")
+    print(
+        f"machine: {os.cpu_count()} cores, load average {load:.1f} at the end (other work shares them)"
+    )
     print("| measurement                        |   explorer       |   bare viser     | ratio  |")
     print("|------------------------------------|------------------|------------------|--------|")
     row("Frame slider -> new image, p50", ours["p50"], theirs["p50"], "ms")
