@@ -45,7 +45,7 @@ from pilotnet.preprocess import Roi
 if TYPE_CHECKING:
     from app.server import Explorer
 
-SCENE_PLAYBACK_HZ = 10.0  # the 3D view's ground image is the heavier message
+SCENE_PLAYBACK_HZ = 4.0  # during playback the 3D view follows at this rate (it costs ~20 ms)
 SETTLE_S = 0.15  # quiet time after a new frame before the secondary panels are computed
 MAX_PUSH_HZ = 40.0  # the browser shows ~30 images/s; more only builds a queue
 
@@ -101,6 +101,7 @@ class ClientSession(Controls):
             target=self._run, name=f"render-{client.client_id}", daemon=True
         )
         self._recordings: dict[int, object] = {}  # catalog index -> open Recording
+        self._cameras: dict[tuple, GroundCamera] = {}
         self._failed: dict[int, str] = {}
         self._analysis_key: tuple | None = None
         self._analysis: FrameAnalysis | None = None
@@ -457,6 +458,12 @@ class ClientSession(Controls):
         self._recordings[idx] = rec
         return rec
 
+    def _camera_for(self, idx: int, rec, w: int, h: int) -> GroundCamera:
+        key = (idx, w, h)
+        if self._cameras.get(key) is None:
+            self._cameras[key] = GroundCamera.from_recording(rec, w, h)
+        return self._cameras[key]
+
     def _roi_for(self, info: RecordingInfo, s: ViewState) -> Roi:
         if info.log_roi is not None:
             return info.log_roi
@@ -510,7 +517,7 @@ class ClientSession(Controls):
         a, frame = self._analysis, self._frame
         assert a is not None
         h, w = a.frame.shape[:2]
-        camera = GroundCamera.from_recording(rec, w, h)
+        camera = self._camera_for(s.recording, rec, w, h)
         if key != self._monitor_key:
             t_s = (frame.timestamp_ns - _first_ns(rec)) / 1e9
             finfo = FrameInfo(info.name, s.frame, len(rec), t_s, frame.steering, camera.assumed)
