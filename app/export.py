@@ -7,7 +7,6 @@ file; an existing file is replaced only when asked. File names say recording, fr
 
 from __future__ import annotations
 
-import csv
 import io
 import os
 import tempfile
@@ -291,18 +290,7 @@ def figure_bytes(
         return buf.getvalue()
 
     def csv_bytes() -> bytes:
-        buf = io.StringIO()
-        out = csv.writer(buf)
-        out.writerow([f"shift_{shift_result.axis}_px", "class1", "class2", "whole"])
-        for row in zip(
-            shift_result.shifts,
-            shift_result.class1,
-            shift_result.class2,
-            shift_result.whole,
-            strict=True,
-        ):
-            out.writerow([int(row[0]), *(f"{v:.9g}" for v in row[1:])])
-        return buf.getvalue().encode()
+        return figures.shift_csv_text(shift_result).encode()
 
     if kind == "shift_csv":
         return csv_bytes(), "csv"
