@@ -110,5 +110,8 @@ def test_paper_figures_as_bytes(model):
     assert ext == "png" and cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR) is not None
     svg, _ = export.figure_bytes("salient_objects", "svg", model, a)
     assert svg.lstrip().startswith(b"<?xml")
+    text, ext = export.figure_bytes("shift_csv", "png", model, a)
+    rows = text.decode().strip().splitlines()
+    assert ext == "csv" and rows[0] == "shift_x_px,class1,class2,whole" and len(rows) == 22
     with pytest.raises(PilotNetError):
         export.figure_bytes("nope", "png", model, a)
