@@ -55,6 +55,7 @@ def explorer(tmp_path_factory):
     folder = tmp_path_factory.mktemp("logs")
     write_drive(folder / "a_drive.mcap", n=12)
     (folder / "b_broken.mcap").write_bytes(b"this is not an MCAP file")
+    write_drive(folder / "c_corrupt_frame.mcap", n=3, corrupt={0})
     ex = Explorer([folder], sensitive_model(), host="127.0.0.1", port=0)
     yield ex
     ex.stop()
@@ -191,7 +192,8 @@ def test_two_tabs_keep_independent_state(browser, explorer):
 
 
 def test_a_broken_recording_gives_a_notification_and_the_server_keeps_answering(browser, explorer):
-    """Opening the broken log shows its reason; other tabs and plain HTTP requests still work."""
+    """Opening the broken log shows its reason; other tabs and plain HTTP requests still work; a
+    corrupt frame shows a placeholder saying why."""
     page, session = open_tab(browser, explorer)
     # Clicked in the DOM, not at screen coordinates: the software-WebGL warning toast may lie
     # over the narrow control panel.
@@ -203,6 +205,14 @@ def test_a_broken_recording_gives_a_notification_and_the_server_keeps_answering(
     assert "not an MCAP file" in (session.rendered.error or "")
     with urllib.request.urlopen(explorer.url, timeout=10) as r:
         assert r.status == 200
+    # A log whose first frame is corrupt opens; the frame shows a placeholder with the reason.
+    page.locator(f'[id="{sid}"]').dispatch_event("click")
+    page.get_by_role("option", name="c_corrupt_frame.mcap").dispatch_event("click")
+    wait_for(lambda: (session.rendered.error or "").startswith("frame 0:"), what="the placeholder")
+    assert "corrupt" in session.rendered.error
+    # The placeholder is grey with yellow text, not a camera frame.
+    grey = np.abs(session.rendered.monitor.astype(int) - (60, 60, 66)).sum(axis=2) < 10
+    assert grey.mean() > 0.5
     page2, s2 = open_tab(browser, explorer)
     assert s2.rendered.error is None and s2.rendered.monitor is not None
     page.context.close()
