@@ -2,6 +2,8 @@
 
     .venv/bin/python benchmarks/bench_app.py [--moves 40] [--seconds 6] [--model FILE|untrained]
 
+(`make bench` runs the project's benchmarks; this one needs Chromium at /usr/bin/chromium.)
+
 Three measurements, each also on a baseline app that only pushes a precomputed image of the same
 size as the monitor (so the browser's own cost, tens of milliseconds with software rendering,
 is in both and the ratio says what the explorer adds):
@@ -214,7 +216,11 @@ def main() -> int:
     )
     ap.add_argument("--moves", type=int, default=40)
     ap.add_argument("--seconds", type=float, default=6.0)
-    ap.add_argument("--model", default="untrained", help="checkpoint, or 'untrained' (default)")
+    ap.add_argument(
+        "--model",
+        default=None,
+        help="checkpoint or 'untrained' (default: the shipped model, else untrained)",
+    )
     ap.add_argument("--frames", type=int, default=150, help="frames in the generated 960x540 log")
     args = ap.parse_args()
 
@@ -222,9 +228,11 @@ def main() -> int:
     from playwright.sync_api import sync_playwright
 
     from app import server as app_server
+    from pilotnet.checkpoint import SHIPPED_MODEL
     from pilotnet.commands.serve import resolve_model
 
-    model, label = resolve_model(None if args.model == "shipped" else args.model)
+    spec = args.model or (None if SHIPPED_MODEL.exists() else "untrained")
+    model, label = resolve_model(spec)
     with tempfile.TemporaryDirectory() as tmp:
         log = write_drive(Path(tmp) / "bench.mcap", args.frames)
         explorer = app_server.Explorer([log], model, port=0)
