@@ -2,9 +2,8 @@
 
 `pilotnet train --ship` runs `rebuild_shipped`: training worlds use seeds 0..N-1 (every scenario
 in turn), validation worlds seeds 500.., and everything evaluated afterwards seeds >= 1000, so the
-evaluation roads are never seen in training. Samples are rendered at 320x180 (the network sees a
-200x66 crop of the ROI, so this is still more than its resolution) and passed through JPEG as the
-recordings store them. Data generation uses `workers` processes; training is the ordinary loop of
+evaluation roads are never seen in training. Samples are rendered at 640x360 like the recordings
+and passed through JPEG as the recordings store them. Data generation uses `workers` processes; training is the ordinary loop of
 `pilotnet.train`, resumable from OUT/checkpoint.pt.
 """
 
@@ -29,17 +28,18 @@ VAL_SEED_OFFSET = 500
 class ShipRecipe:
     """How much road-world data the shipped model sees and how long it trains."""
 
-    train_worlds: int = 24  # seeds 0..23, scenarios in turn
-    frames_per_world: int = 150  # at 10 fps
+    train_worlds: int = 48  # seeds 0..47, scenarios in turn
+    frames_per_world: int = 100  # at 10 fps
     shifted_views: int = 2  # extra views per frame from shifted/rotated poses
-    val_worlds: int = 6
-    val_frames_per_world: int = 40
+    val_worlds: int = 12
+    val_frames_per_world: int = 30
     road_m: float = 800.0
-    render_width: int = 320
-    render_height: int = 180
-    steps: int = 2000
+    render_width: int = 640  # the recordings' size: no gap between training and use
+    render_height: int = 360
+    steps: int = 3000
     batch_size: int = 32
     lr: float = 1e-3
+    mirror: bool = True  # flipped views with negated labels: a left curve teaches a right one
     curve_max_ratio: float = 4.0
 
     def to_dict(self) -> dict:
@@ -149,7 +149,12 @@ def rebuild_shipped(
         flush=True,
     )
     cfg = TrainConfig(
-        steps=r.steps, batch_size=r.batch_size, lr=r.lr, seed=seed, eval_every=max(1, r.steps // 20)
+        steps=r.steps,
+        batch_size=r.batch_size,
+        lr=r.lr,
+        mirror=r.mirror,
+        seed=seed,
+        eval_every=max(1, r.steps // 20),
     )
     roi = Camera().default_roi()
     prov = {

@@ -182,7 +182,11 @@ def plot_losses(path: Path, history: list[dict]) -> None:
 
 
 def _tmp_next_to(path: Path) -> str:
+    """A temporary file beside `path`, readable like any new file (mkstemp makes it owner-only)."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.fchmod(fd, 0o666 & ~umask)
     os.close(fd)
     return tmp
 
