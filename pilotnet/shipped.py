@@ -28,7 +28,7 @@ VAL_SEED_OFFSET = 500
 class ShipRecipe:
     """How much road-world data the shipped model sees and how long it trains."""
 
-    train_worlds: int = 48  # seeds 0..47, scenarios in turn
+    train_worlds: int = 96  # seeds 0..95, scenarios in turn
     frames_per_world: int = 100  # at 10 fps
     shifted_views: int = 2  # extra views per frame from shifted/rotated poses
     val_worlds: int = 12
@@ -36,10 +36,11 @@ class ShipRecipe:
     road_m: float = 800.0
     render_width: int = 640  # the recordings' size: no gap between training and use
     render_height: int = 360
-    steps: int = 3000
+    steps: int = 4000
     batch_size: int = 32
     lr: float = 1e-3
     mirror: bool = True  # flipped views with negated labels: a left curve teaches a right one
+    photometric: float = 0.2  # brightness / contrast / colour jitter
     curve_max_ratio: float = 4.0
 
     def to_dict(self) -> dict:
@@ -64,64 +65,70 @@ def _world_job(args: tuple) -> SampleSet:
     )
 
 
+def _jobs(r: ShipRecipe) -> list[tuple]:
+    """One job per world: (index, seed, frames, views, road_m, width, height); training first."""
+    size = (r.road_m, r.render_width, r.render_height)
+    jobs = [(k, k, r.frames_per_world, r.shifted_views, *size) for k in range(r.train_worlds)]
+    jobs += [
+        (k, VAL_SEED_OFFSET + k, r.val_frames_per_world, r.shifted_views, *size)
+        for k in range(r.val_worlds)
+    ]
+    return jobs
+
+
+def _cache_name(job: tuple) -> str:
+    k, seed, frames, views, road_m, w, h = job
+    return f"world-k{k}-seed{seed}-f{frames}-v{views}-{road_m:g}m-{w}x{h}.pt"
+
+
 def generate(
-    recipe: ShipRecipe, workers: int = 2, progress: bool = True
+    recipe: ShipRecipe, workers: int = 2, progress: bool = True, cache_dir: Path | None = None
 ) -> tuple[SampleSet, SampleSet]:
-    """(train, validation) samples of the recipe's worlds."""
+    """(train, validation) samples of the recipe's worlds; each world's samples are kept in
+    `cache_dir` (if given), so a resumed or enlarged rebuild renders only what is missing."""
+    import torch
     from tqdm import tqdm
 
     r = recipe
-    jobs = [
-        (k, k, r.frames_per_world, r.shifted_views, r.road_m, r.render_width, r.render_height)
-        for k in range(r.train_worlds)
-    ]
-    jobs += [
-        (
-            k,
-            VAL_SEED_OFFSET + k,
-            r.val_frames_per_world,
-            r.shifted_views,
-            r.road_m,
-            r.render_width,
-            r.render_height,
-        )
-        for k in range(r.val_worlds)
-    ]
-    bar = tqdm(total=len(jobs), disable=not progress, desc="render worlds", unit="world")
-    results: list[SampleSet] = []
-    if workers > 1:
+    jobs = _jobs(r)
+    results: dict[int, SampleSet] = {}
+    if cache_dir is not None:
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        for i, job in enumerate(jobs):
+            f = cache_dir / _cache_name(job)
+            if f.exists():
+                results[i] = torch.load(f, weights_only=False)
+    todo = [i for i in range(len(jobs)) if i not in results]
+    bar = tqdm(
+        total=len(jobs),
+        initial=len(results),
+        disable=not progress,
+        desc="render worlds",
+        unit="world",
+    )
+
+    def keep(i: int, res: SampleSet) -> None:
+        results[i] = res
+        if cache_dir is not None:
+            f = cache_dir / _cache_name(jobs[i])
+            tmp = f.with_name(f".{f.name}.tmp")
+            torch.save(res, tmp)
+            os.replace(tmp, f)
+        bar.update(1)
+
+    if workers > 1 and len(todo) > 1:
         with ProcessPoolExecutor(workers) as pool:
-            for res in pool.map(_world_job, jobs):
-                results.append(res)
-                bar.update(1)
+            for i, res in zip(todo, pool.map(_world_job, [jobs[i] for i in todo]), strict=True):
+                keep(i, res)
     else:
-        for j in jobs:
-            results.append(_world_job(j))
-            bar.update(1)
+        for i in todo:
+            keep(i, _world_job(jobs[i]))
     bar.close()
-    train_set = concat(results[: r.train_worlds])
-    val_set = concat(results[r.train_worlds :])
-    train_set.weights = __import__("torch").from_numpy(
+    train_set = concat([results[i] for i in range(r.train_worlds)])
+    val_set = concat([results[i] for i in range(r.train_worlds, len(jobs))])
+    train_set.weights = torch.from_numpy(
         curve_weights(train_set.labels.numpy(), max_ratio=r.curve_max_ratio)
     )
-    return train_set, val_set
-
-
-def cached_generate(
-    path: Path, recipe: ShipRecipe, workers: int, progress: bool
-) -> tuple[SampleSet, SampleSet]:
-    """`generate`, with the samples kept in `path` so a resumed rebuild does not render again."""
-    import torch
-
-    if path.exists():
-        blob = torch.load(path, weights_only=False)
-        if blob.get("recipe") == recipe.to_dict():
-            return blob["train"], blob["val"]
-    train_set, val_set = generate(recipe, workers, progress)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save({"recipe": recipe.to_dict(), "train": train_set, "val": val_set}, tmp)
-    os.replace(tmp, path)
     return train_set, val_set
 
 
@@ -142,7 +149,7 @@ def rebuild_shipped(
         r = ShipRecipe(**{**r.to_dict(), "steps": steps})
     out = Path(out or "runs/ship")
     t0 = time.monotonic()
-    train_set, val_set = cached_generate(out / "samples.pt", r, workers, progress)
+    train_set, val_set = generate(r, workers, progress, cache_dir=out / "worlds")
     t_data = time.monotonic() - t0
     print(
         f"rendered {len(train_set)} training and {len(val_set)} validation samples in {t_data:.0f} s",
@@ -153,6 +160,7 @@ def rebuild_shipped(
         batch_size=r.batch_size,
         lr=r.lr,
         mirror=r.mirror,
+        photometric=r.photometric,
         seed=seed,
         eval_every=max(1, r.steps // 20),
     )

@@ -46,6 +46,7 @@ class TrainConfig:
     warmup_steps: int = 100  # linear warm-up: the first batches' huge gradients do not wreck Adam
     weight_decay: float = 0.0
     mirror: bool = False  # random horizontal flips with the label negated (doubles the data)
+    photometric: float = 0.0  # brightness/contrast/colour jitter strength (0.2: Y gain +-20%)
     seed: int = 0
     eval_every: int = 200  # steps between validation passes (and CSV rows)
     checkpoint_every_s: float = 60.0  # wall time between checkpoints
@@ -88,9 +89,15 @@ def batch_indices(weights: torch.Tensor, batch_size: int, seed: int, step: int) 
 
 
 def make_batch(
-    samples: SampleSet, idx: torch.Tensor, mirror: bool, seed: int, step: int
+    samples: SampleSet,
+    idx: torch.Tensor,
+    mirror: bool,
+    seed: int,
+    step: int,
+    photometric: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """(x (B, 3, 66, 200) float, y (B, 1) 1/m) for the given indices, optionally flipped."""
+    """(x (B, 3, 66, 200) float, y (B, 1) 1/m) for the given indices, optionally flipped and
+    with random brightness, contrast and colour (labels unchanged: light does not steer)."""
     x = samples.inputs[idx].float()  # (B, 3, 66, 200)
     y = samples.labels[idx].float().unsqueeze(1)  # (B, 1)
     if mirror:
@@ -98,6 +105,13 @@ def make_batch(
         flip = torch.rand(len(idx), generator=g) < 0.5  # (B,)
         x[flip] = x[flip].flip(-1)
         y[flip] = -y[flip]
+    if photometric > 0:
+        g = torch.Generator().manual_seed(seed * 1_000_003 + step + 104_729)
+        u = torch.rand(len(idx), 4, generator=g) * 2 - 1  # (B, 4) in -1..1
+        gain = (1 + photometric * u[:, 0]).view(-1, 1, 1)  # contrast of Y around mid-grey
+        x[:, 0] = (x[:, 0] - 128) * gain + 128 + 40 * photometric * u[:, 1].view(-1, 1, 1)
+        x[:, 1:] += 10 * photometric * u[:, 2:].view(-1, 2, 1, 1)  # colour cast on U, V
+        x.clamp_(0, 255)
     return x, y
 
 
@@ -255,7 +269,7 @@ def train(
             for group in opt.param_groups:
                 group["lr"] = lr_at(step, cfg)
             idx = batch_indices(weights, cfg.batch_size, cfg.seed, step)
-            x, y = make_batch(train_set, idx, cfg.mirror, cfg.seed, step)  # (B,3,66,200), (B,1)
+            x, y = make_batch(train_set, idx, cfg.mirror, cfg.seed, step, cfg.photometric)
             loss = loss_fn(model(x), y * cfg.label_scale)  # (B, 1) in training units
             opt.zero_grad(set_to_none=True)
             loss.backward()

@@ -163,3 +163,18 @@ def test_output_scale_folds_exactly():
         torch.equal(a, b)
         for a, b in zip(e.state_dict().values(), m.state_dict().values(), strict=True)
     )
+
+
+def test_photometric_jitter_changes_light_not_labels():
+    """Jitter moves each sample's brightness and colour by a bounded random amount, seeded by step."""
+    s = bar_samples(16, 0)
+    x0, y0 = make_batch(s, torch.arange(16), mirror=False, seed=0, step=5)
+    x1, y1 = make_batch(s, torch.arange(16), mirror=False, seed=0, step=5, photometric=0.2)
+    x2, _ = make_batch(s, torch.arange(16), mirror=False, seed=0, step=5, photometric=0.2)
+    assert torch.equal(y0, y1) and torch.equal(x1, x2)
+    assert x1.min() >= 0 and x1.max() <= 255
+    d_uv = (x1[:, 1:] - x0[:, 1:]).mean((2, 3))  # (B, 2) colour shift per sample
+    assert d_uv.abs().max() <= 2.0 + 1e-4 and d_uv.abs().max() > 0.1
+    # Y: contrast about 128 by at most 20% plus an offset of at most 8 levels.
+    bound = 0.2 * (x0[:, 0] - 128).abs() + 8.0 + 1e-3
+    assert torch.all((x1[:, 0] - x0[:, 0]).abs() <= bound)
