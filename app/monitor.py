@@ -262,11 +262,11 @@ def compose_shift(
             (m > 127).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
         )
         cv2.drawContours(img, contours, -1, draw.CLASS1, 3, cv2.LINE_AA)
-    strip = draw.canvas(34, width)
+    strip = draw.canvas(52, width)  # two lines: the readout, then the threshold and fidelity
     draw.text(
-        strip, f"steering at this shift: {steering_text(steering)}", (10, 23), 0.6, draw.PREDICTED
+        strip, f"steering at this shift: {steering_text(steering)}", (10, 22), 0.6, draw.PREDICTED
     )
-    draw.text(strip, caption, (width - 10 - draw.text_width(caption, 0.45), 23), 0.45, draw.DIM)
+    draw.text(strip, caption, (10, 44), 0.45, draw.DIM)
     rows = [label_bar("Test image (Class 1 outlined in blue)", width), img, strip]
     if shifts is not None and curves:
         plot = draw.line_plot(
