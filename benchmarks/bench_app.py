@@ -110,6 +110,45 @@ COUNT_JS = """async (ms) => {
 }"""
 
 
+def frame_cost_ms(log: Path, model, n: int = 30) -> dict[str, float]:
+    """Server-side cost of one monitor frame without any browser: median ms per stage."""
+    import cv2
+    import torch
+
+    from app import monitor
+    from app.analysis import Analyzer
+    from app.geometry import GroundCamera
+    from pilotnet.recordings import open_recording
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as the explorer runs it
+    stages: dict[str, list[float]] = {"read": [], "analyse": [], "compose": [], "jpeg": []}
+    analyzer = Analyzer(model)
+    with open_recording(log) as rec:
+        roi = rec.roi or getattr(model, "roi", None)
+        cam = GroundCamera.from_recording(rec, 960, 540)
+        for i in range(min(n, len(rec))):
+            t0 = time.perf_counter()
+            frame = rec[i]
+            t1 = time.perf_counter()
+            a = analyzer.analyse(frame.image, roi)
+            t2 = time.perf_counter()
+            img = monitor.compose_monitor(
+                a, cam, monitor.FrameInfo("bench", i, len(rec), 0.0, frame.steering)
+            )
+            t3 = time.perf_counter()
+            cv2.imencode(
+                ".jpg", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85]
+            )
+            t4 = time.perf_counter()
+            for k, dt in zip(stages, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
+                stages[k].append(1000 * dt)
+    torch.set_num_threads(threads)
+    out = {k: float(np.median(v)) for k, v in stages.items()}
+    out["total"] = sum(out.values())
+    return out
+
+
 class Baseline:
     """A bare viser app: a "Frame" slider whose callback pushes one of two precomputed images."""
 
@@ -235,6 +274,7 @@ def main() -> int:
     model, label = resolve_model(spec)
     with tempfile.TemporaryDirectory() as tmp:
         log = write_drive(Path(tmp) / "bench.mcap", args.frames)
+        cost = frame_cost_ms(log, model)
         explorer = app_server.Explorer([log], model, port=0)
 
         def explorer_play(on: bool) -> None:
@@ -269,6 +309,11 @@ def main() -> int:
     print(f"\nmodel: {label}; frames 960x540, monitor image {mon_shape[1]}x{mon_shape[0]} JPEG q85")
     print(
         f"machine: {os.cpu_count()} cores, load average {load:.1f} at the end (other work shares them)"
+    )
+    print(
+        "server-side cost per monitor frame, no browser (median ms): "
+        + ", ".join(f"{k} {v:.1f}" for k, v in cost.items())
+        + f" -> at most {1000 / cost['total']:.0f} frames/s on one free core"
     )
     print("| measurement                        |   explorer       |   bare viser     | ratio  |")
     print("|------------------------------------|------------------|------------------|--------|")
