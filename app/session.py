@@ -46,7 +46,7 @@ if TYPE_CHECKING:
     from app.server import Explorer
 
 SCENE_PLAYBACK_HZ = 4.0  # during playback the 3D view follows at this rate (it costs ~20 ms)
-SETTLE_S = 0.15  # quiet time after a new frame before the secondary panels are computed
+SETTLE_S = 0.3  # quiet time after a new frame before the secondary panels are computed
 MAX_PUSH_HZ = 40.0  # the browser shows ~30 images/s; more only builds a queue
 
 
@@ -593,6 +593,18 @@ class ClientSession(Controls):
         self.scene.update(camera, a.frame, a.mask_frame, a.prediction, driver)
         self._scene_key, self._scene_time = key, time.monotonic()
 
+    def _class1_for(self, req: CurveRequest, res, a: FrameAnalysis, s: ViewState):
+        """Class 1 of the frame: from the curves' result when it is there (no extra cost), else
+        computed here, but only once a shift is asked for (the grey dilation is not free)."""
+        if res is not None and not isinstance(res, str):
+            return res.class1_mask
+        if req != self._class1_key:
+            if not (s.class1_shift or s.class2_shift or s.whole_shift):
+                return None
+            self._class1 = class1_of(a.mask_frame, a.roi, req.threshold, req.dilation_px)
+            self._class1_key = req
+        return self._class1
+
     def _render_shift(self, s: ViewState, key: tuple, a: FrameAnalysis) -> None:
         """The shift-test panel: test image at the sliders' shifts, curves when they are ready."""
         threshold = None if s.auto_threshold else s.threshold
@@ -603,13 +615,13 @@ class ClientSession(Controls):
         shift_key = (req, s.class1_shift, s.class2_shift, s.whole_shift, res is None)
         if shift_key == self._shift_key:
             return
-        if (key, threshold, s.dilation_px) != self._class1_key:
-            self._class1 = class1_of(a.mask_frame, a.roi, threshold, s.dilation_px)
-            self._class1_key = (key, threshold, s.dilation_px)
-        assert self._class1 is not None
-        img, outline = shifted_test_image(
-            a.frame, self._class1, a.roi, s.class1_shift, s.class2_shift, s.whole_shift
-        )
+        class1 = self._class1_for(req, res, a, s)
+        if class1 is None:  # no shift asked for and no curves yet: the plain network input
+            img, outline = a.roi_rgb, None
+        else:
+            img, outline = shifted_test_image(
+                a.frame, class1, a.roi, s.class1_shift, s.class2_shift, s.whole_shift
+            )
         steering = predict_roi(self._panel_model, img)
         current = {"class1": s.class1_shift, "class2": s.class2_shift, "whole": s.whole_shift}
         if isinstance(res, str) or res is None:

@@ -89,7 +89,9 @@ def predict_roi(model: torch.nn.Module, roi_rgb: np.ndarray) -> float:
         return float(model(to_network_input(roi_rgb, Roi(0, 0, 1, 1)))[0, 0])
 
 
-DEBOUNCE_S = 0.4
+# A shift test costs a few seconds of CPU and cannot be interrupted: start one only when the
+# frame has stayed put this long (stepping through frames never starts one per frame).
+DEBOUNCE_S = 1.0
 
 
 class CurveWorker:
