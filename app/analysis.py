@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import torch
@@ -38,8 +39,14 @@ class FrameAnalysis:
     prediction: float  # 1/m
     method: str
     mask: np.ndarray  # float (66, 200) saliency of `method`
-    mask_frame: np.ndarray  # float (H, W) the mask mapped back onto the camera frame
     vbp: VisualBackPropResult  # levels for the Figure 3 panel (always VisualBackProp)
+
+    @cached_property
+    def mask_frame(self) -> np.ndarray:
+        """float (H, W): the mask mapped back onto the camera frame (computed when first used:
+        the monitor maps it at display size itself, so playback never pays for this one)."""
+        h, w = self.frame.shape[:2]
+        return mask_to_frame(self.mask, self.roi, w, h)
 
 
 class Analyzer:
@@ -63,7 +70,6 @@ class Analyzer:
             from pilotnet.saliency import compute_saliency
 
             mask = compute_saliency(self.model, x, method).mask[0, 0].detach().numpy()
-        h, w = frame.shape[:2]
         return FrameAnalysis(
             frame=frame,
             roi=roi,
@@ -72,6 +78,5 @@ class Analyzer:
             prediction=float(vbp.output[0, 0]),
             method=method,
             mask=mask.astype(np.float32),
-            mask_frame=mask_to_frame(mask, roi, w, h),
             vbp=vbp,
         )
