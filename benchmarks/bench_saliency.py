@@ -26,7 +26,10 @@ def convtranspose_vbp(model: nn.Module, x: torch.Tensor) -> torch.Tensor:
     """VisualBackProp with one ConvTranspose2d per level, as public ports write it (reference)."""
     pairs = conv_relu_layers(model)
     feats: list[torch.Tensor] = []
-    hooks = [r.register_forward_hook(lambda m, i, o: feats.append(o.mean(1, keepdim=True))) for _, r in pairs]
+    hooks = [
+        r.register_forward_hook(lambda m, i, o: feats.append(o.mean(1, keepdim=True)))
+        for _, r in pairs
+    ]
     try:
         with torch.no_grad():
             model(x)
@@ -35,7 +38,9 @@ def convtranspose_vbp(model: nn.Module, x: torch.Tensor) -> torch.Tensor:
             for i in range(len(feats) - 1, -1, -1):
                 conv = pairs[i][0]
                 target = sizes[i - 1] if i > 0 else sizes[-1]
-                natural = [(m.shape[-2 + d] - 1) * conv.stride[d] + conv.kernel_size[d] for d in (0, 1)]
+                natural = [
+                    (m.shape[-2 + d] - 1) * conv.stride[d] + conv.kernel_size[d] for d in (0, 1)
+                ]
                 pad = tuple(int(target[d] - natural[d]) for d in (0, 1))
                 w = torch.ones(1, 1, *conv.kernel_size)
                 m = nn.functional.conv_transpose2d(m, w, stride=conv.stride, output_padding=pad)
@@ -47,15 +52,21 @@ def convtranspose_vbp(model: nn.Module, x: torch.Tensor) -> torch.Tensor:
             h.remove()
 
 
-def measure(fn: Callable[[], object], repeats: int) -> float:
-    """Median wall time in ms after two warm-up calls."""
-    fn(), fn()
-    times = []
+def measure_interleaved(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
+    """Median wall time in ms of each function, calling them in turn (A B C A B C ...).
+
+    Interleaving call by call means a burst of load from another process hits every method
+    alike, so the ratios stay meaningful on a shared machine even when the milliseconds do not.
+    """
+    for fn in fns.values():
+        fn(), fn()  # warm-up: allocator, caches, lazily built matrices
+    times: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times)
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append((time.perf_counter() - t0) * 1e3)
+    return {name: statistics.median(ts) for name, ts in times.items()}
 
 
 def methods(model: nn.Module) -> dict[str, Callable[[torch.Tensor], object]]:
@@ -93,26 +104,28 @@ def main() -> None:
     for b in args.batches:
         x = torch.rand(b, 3, 66, 200) * 255
         reps = args.repeats if b <= 8 else max(5, args.repeats // 3)
-        # Interleave rounds so that a burst of load on the machine hits every method alike.
-        rounds: dict[str, list[float]] = {}
-        for _ in range(3):
-            for name, fn in methods(model).items():
-                rounds.setdefault(name, []).append(measure(lambda fn=fn: fn(x), reps))
-        for name, ts in rounds.items():
-            results.setdefault(name, {})[b] = min(ts)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, median of {args.repeats} calls (best of 3 rounds)\n")
+        fns = {name: (lambda fn=fn, x=x: fn(x)) for name, fn in methods(model).items()}
+        for name, ms in measure_interleaved(fns, reps).items():
+            results.setdefault(name, {})[b] = ms
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, median of interleaved calls ({args.repeats} at batch <= 8, a third as many above)\n"
+    )
     header = "| method | " + " | ".join(f"batch {b} ms | x forward" for b in args.batches) + " |"
     print(header)
     print("|---|" + "---:|---:|" * len(args.batches))
     fwd = results["forward alone"]
     for name, per_batch in results.items():
-        cells = " | ".join(f"{per_batch[b]:.2f} | {per_batch[b] / fwd[b]:.2f}" for b in args.batches)
+        cells = " | ".join(
+            f"{per_batch[b]:.2f} | {per_batch[b] / fwd[b]:.2f}" for b in args.batches
+        )
         print(f"| {name} | {cells} |")
     if "input-gradient saliency" in results:
         for b in args.batches:
             vbp = results["forward + VisualBackProp"][b]
             grad = results["input-gradient saliency"][b]
-            print(f"\nbatch {b}: VisualBackProp costs {vbp / grad:.2f}x an input-gradient map", end="")
+            print(
+                f"\nbatch {b}: VisualBackProp costs {vbp / grad:.2f}x an input-gradient map", end=""
+            )
         print()
 
 
