@@ -10,6 +10,7 @@ stays put, so they never hold up the next frame (docs/browser-testing.md has the
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import copy
 import dataclasses
 import tempfile
@@ -102,6 +103,10 @@ class ClientSession(Controls):
         )
         self._recordings: dict[int, object] = {}  # catalog index -> open Recording
         self._cameras: dict[tuple, GroundCamera] = {}
+        # Playback reads the next frame ahead with its own model copy (hooks are per forward).
+        self._prefetcher = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="prefetch")
+        self._prefetch_analyzer = Analyzer(explorer.model)
+        self._prefetch: tuple | None = None
         self._failed: dict[int, str] = {}
         self._analysis_key: tuple | None = None
         self._analysis: FrameAnalysis | None = None
@@ -404,6 +409,7 @@ class ClientSession(Controls):
         self._dirty.set()
         self._panel_wake.set()
         self.curves.close()
+        self._prefetcher.shutdown(wait=False, cancel_futures=True)
         for rec in self._recordings.values():
             try:
                 rec.close()  # type: ignore[attr-defined]
@@ -458,6 +464,25 @@ class ClientSession(Controls):
         self._recordings[idx] = rec
         return rec
 
+    def _prefetch_next(self, rec, s: ViewState, roi: Roi) -> None:
+        """During playback, read and analyse the next frame on the side while this one is drawn
+        (JPEG decoding and the model release the GIL, so the two overlap on two cores)."""
+        nxt = s.frame + 1 if s.frame + 1 < len(rec) else 0
+        key = (s.recording, nxt, s.method, roi)
+        if self._prefetch is None or self._prefetch[0] != key:
+            job = self._prefetcher.submit(
+                _read_and_analyse, self._prefetch_analyzer, rec, nxt, roi, s.method
+            )
+            self._prefetch = (key, job)
+
+    def _take_prefetched(self, key: tuple):
+        """The prefetched (frame, analysis) for `key`, or None; raises what reading raised."""
+        if self._prefetch is None or self._prefetch[0] != key:
+            return None
+        job = self._prefetch[1]
+        self._prefetch = None
+        return job.result()
+
     def _camera_for(self, idx: int, rec, w: int, h: int) -> GroundCamera:
         key = (idx, w, h)
         if self._cameras.get(key) is None:
@@ -507,13 +532,15 @@ class ClientSession(Controls):
         key = (s.recording, s.frame, s.method, roi)
         if key != self._analysis_key:
             try:
-                frame = rec[s.frame]
+                frame, analysis = self._take_prefetched(key) or _read_and_analyse(
+                    self.analyzer, rec, s.frame, roi, s.method
+                )
             except PilotNetError as e:  # a corrupt frame: placeholder with the reason, keep serving
                 self._show_placeholder(f"frame {s.frame}: {e}")
                 return
-            self._frame = frame
-            self._analysis = self.analyzer.analyse(frame.image, roi, s.method)
-            self._analysis_key = key
+            self._frame, self._analysis, self._analysis_key = frame, analysis, key
+        if s.playing:
+            self._prefetch_next(rec, s, roi)
         a, frame = self._analysis, self._frame
         assert a is not None
         h, w = a.frame.shape[:2]
@@ -646,6 +673,12 @@ class ClientSession(Controls):
         self.rendered.shift = panel
         self.rendered.shift_steering = steering
         self._shift_key = shift_key
+
+
+def _read_and_analyse(analyzer: Analyzer, rec, i: int, roi: Roi, method: str):
+    """(Frame, FrameAnalysis) of frame i; PilotNetError for a frame that cannot be read."""
+    frame = rec[i]
+    return frame, analyzer.analyse(frame.image, roi, method)
 
 
 def _first_ns(rec) -> int:
