@@ -162,6 +162,20 @@ def test_class1_shift_changes_the_test_image_and_the_steering_readout(browser, e
     page.context.close()
 
 
+def test_play_advances_the_frames_and_pause_stops_them(browser, explorer):
+    """Ticking "Play" walks through the log at the frame rate; unticking it holds the frame."""
+    page, session = open_tab(browser, explorer)
+    page.get_by_label("Play").check()
+    wait_for(lambda: session.rendered.state.frame >= 3, what="playback to reach frame 3")
+    page.get_by_label("Play").uncheck()
+    wait_for(lambda: not session.snapshot().playing, what="pause on the server")
+    time.sleep(0.5)  # a frame already under way may still land
+    held = session.rendered.state.frame
+    time.sleep(0.5)  # at 10 frames/s, five more frames would have come
+    assert session.rendered.state.frame == held
+    page.context.close()
+
+
 def test_export_figure_downloads_a_png_that_decodes(browser, explorer):
     """ "Export figure" sends the monitor as a PNG named after recording, frame and method."""
     page, session = open_tab(browser, explorer)
