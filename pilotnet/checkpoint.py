@@ -127,3 +127,30 @@ def load_model(path: str | os.PathLike | None = None) -> PilotNet:
     ckpt.model.roi = ckpt.roi  # type: ignore[attr-defined]
     ckpt.model.provenance = ckpt.provenance  # type: ignore[attr-defined]
     return ckpt.model
+
+
+UNTRAINED = "untrained"  # the --model value for a seeded random PilotNet (try the tools, no model)
+UNTRAINED_SEED = 0
+
+
+def untrained_model(seed: int = UNTRAINED_SEED) -> PilotNet:
+    """PilotNet with seeded random weights and the default ROI; the global RNG is left alone."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        model = PilotNet().eval()
+    model.roi = Roi()  # type: ignore[attr-defined]
+    model.provenance = {"data": f"none: untrained, torch.manual_seed({seed})"}  # type: ignore[attr-defined]
+    return model
+
+
+def resolve_model(spec: str | os.PathLike | None) -> tuple[PilotNet, str]:
+    """The model a `--model` argument names and a label saying what it is.
+
+    None is the shipped model, "untrained" a seeded random PilotNet, anything else a checkpoint.
+    """
+    if spec == UNTRAINED:
+        return untrained_model(), f"untrained (random weights, seed {UNTRAINED_SEED})"
+    model = load_model(spec)  # CheckpointError with the file and the fix when missing or foreign
+    return model, str(
+        spec
+    ) if spec else f"shipped model ({SHIPPED_MODEL.parent.name}/{SHIPPED_MODEL.name})"

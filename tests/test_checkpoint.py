@@ -85,3 +85,18 @@ def test_a_saved_checkpoint_has_ordinary_permissions(tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert path.stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+def test_untrained_model_is_seeded_and_leaves_the_global_rng_alone():
+    """'--model untrained' gives the same weights every time and does not reseed the caller."""
+    from pilotnet.checkpoint import UNTRAINED, resolve_model
+
+    torch.manual_seed(123)
+    expected_next = torch.rand(1)
+    torch.manual_seed(123)
+    a, label = resolve_model(UNTRAINED)
+    b, _ = resolve_model(UNTRAINED)
+    assert torch.equal(torch.rand(1), expected_next)
+    for pa, pb in zip(a.parameters(), b.parameters(), strict=True):
+        assert torch.equal(pa, pb)
+    assert "untrained" in label and a.roi == Roi()

@@ -7,16 +7,12 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
 
+from pilotnet.checkpoint import UNTRAINED, UNTRAINED_SEED, resolve_model
 from pilotnet.errors import PilotNetError
-from pilotnet.model import PilotNet
 from pilotnet.preprocess import Roi
 from pilotnet.saliency import METHODS
 from pilotnet.shift import AXES, DEFAULT_CLASS1_SHARE, DEFAULT_DILATION_PX, FILLS
-
-UNTRAINED = "untrained"
-UNTRAINED_SEED = 0
 
 
 def register(subparsers) -> None:
@@ -82,27 +78,10 @@ def read_image(path: Path) -> np.ndarray:
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)  # OpenCV decodes to BGR; the project works in RGB
 
 
-def untrained_model() -> PilotNet:
-    """A seeded randomly initialised PilotNet with the default ROI (the global RNG is left alone)."""
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(UNTRAINED_SEED)
-        model = PilotNet().eval()
-    model.roi = Roi()  # type: ignore[attr-defined]
-    return model
-
-
-def get_model(spec: str | None) -> PilotNet:
-    if spec == UNTRAINED:
-        return untrained_model()
-    from pilotnet.checkpoint import load_model
-
-    return load_model(spec)
-
-
 def run(args: argparse.Namespace) -> int:
     frame = read_image(args.image)
     h, w = frame.shape[:2]
-    model = get_model(args.model)
+    model, _label = resolve_model(args.model)
     roi = None
     if args.roi is not None:
         try:

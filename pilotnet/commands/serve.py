@@ -6,33 +6,18 @@ import argparse
 import time
 from pathlib import Path
 
-import torch
+from pilotnet.checkpoint import UNTRAINED, UNTRAINED_SEED, resolve_model, untrained_model
 
-from pilotnet.checkpoint import load_model
-from pilotnet.model import PilotNet
-from pilotnet.preprocess import Roi
+__all__ = [
+    "BUNDLED_RECORDINGS",
+    "UNTRAINED",
+    "UNTRAINED_SEED",
+    "resolve_model",
+    "serve",
+    "untrained_model",
+]
 
 BUNDLED_RECORDINGS = Path(__file__).resolve().parents[2] / "recordings"
-UNTRAINED = "untrained"
-UNTRAINED_SEED = 0
-
-
-def untrained_model(seed: int = UNTRAINED_SEED) -> PilotNet:
-    """PilotNet with seeded random weights and the default ROI: for trying the GUI without a model."""
-    torch.manual_seed(seed)
-    model = PilotNet().eval()
-    model.roi = Roi()  # type: ignore[attr-defined]
-    model.provenance = {"data": f"none: untrained, torch.manual_seed({seed})"}  # type: ignore[attr-defined]
-    return model
-
-
-def resolve_model(spec: str | None) -> tuple[torch.nn.Module, str]:
-    """The model for `--model` (None: the shipped one) and a label saying what it is."""
-    if spec == UNTRAINED:
-        return untrained_model(), f"untrained (random weights, seed {UNTRAINED_SEED})"
-    model = load_model(spec)  # CheckpointError with the file and the fix when missing or foreign
-    label = str(spec) if spec else "shipped model (pilotnet/weights/pilotnet.pt)"
-    return model, label
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
