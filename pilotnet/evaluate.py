@@ -52,6 +52,8 @@ class ClosedLoopResult:
     roads: int  # how many road worlds (seeds) were driven
     seeds: list[int] = field(default_factory=list)
     scenarios: list[str] = field(default_factory=list)
+    fps: float = 10.0  # control rate: one camera frame and one steering decision per 1/fps s
+    per_road: list[dict] = field(default_factory=list)  # scenario, seed, km, interventions
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -123,6 +125,24 @@ def open_loop(
         return OpenLoopResult(math.nan, math.nan, 0)
     mae, rmse, n = open_loop_errors(np.concatenate(preds), np.concatenate(logs))
     return OpenLoopResult(mae, rmse, n, per)
+
+
+def spread_frames(recordings: Sequence, n: int) -> tuple[list[np.ndarray], list[np.ndarray | None]]:
+    """n frames spread evenly over the recordings (by frame count), with their label images or None."""
+    sizes = [len(r) for r in recordings]
+    total = sum(sizes)
+    if total == 0 or n <= 0:
+        return [], []
+    picks = np.unique(np.linspace(0, total - 1, min(n, total)).round().astype(np.int64))
+    starts = np.cumsum([0, *sizes])
+    frames, labels = [], []
+    for p in picks:
+        k = int(np.searchsorted(starts, p, side="right") - 1)
+        rec, i = recordings[k], int(p - starts[k])
+        frames.append(rec.image(i))
+        lab = rec.labels(i) if hasattr(rec, "labels") else None
+        labels.append(None if lab is None else (lab if lab.ndim == 2 else lab[..., 0]))
+    return frames, labels
 
 
 # --- saliency against ground truth -------------------------------------------------------------

@@ -202,7 +202,7 @@ def closed_loop(
     model.eval()
     total_m, elapsed, interventions = 0.0, 0.0, 0
     offsets: list[float] = []
-    seeds, names = [], []
+    seeds, names, per_road = [], [], []
     bar = tqdm(total=round(km * 1000), disable=not progress, desc="closed loop", unit="m")
     k = 0
     while total_m < km * 1000 - 1e-6:
@@ -215,6 +215,14 @@ def closed_loop(
         offsets += log.offsets
         seeds.append(seed + k)
         names.append(name)
+        per_road.append(
+            {
+                "scenario": name,
+                "seed": seed + k,
+                "km": log.distance_m / 1000,
+                "interventions": log.interventions,
+            }
+        )
         bar.update(round(log.distance_m))
         bar.set_postfix(interventions=interventions)
         k += 1
@@ -230,4 +238,6 @@ def closed_loop(
         roads=len(seeds),
         seeds=seeds,
         scenarios=names,
+        fps=fps,
+        per_road=per_road,
     )

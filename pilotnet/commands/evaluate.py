@@ -27,6 +27,8 @@ def register(subparsers) -> None:
     p.add_argument("--closed-loop", action="store_true", help="drive unseen road worlds")
     p.add_argument("--km", type=float, default=10.0, help="closed-loop distance")
     p.add_argument("--seed", type=int, default=1000, help="first road-world seed (unseen: >= 1000)")
+    p.add_argument("--road-m", type=float, default=1000.0, help="length of each closed-loop road")
+    p.add_argument("--fps", type=float, default=10.0, help="closed-loop control rate")
     p.add_argument(
         "--shift-frames", type=int, default=0, help="frames for the shift test (0: none)"
     )
@@ -102,7 +104,12 @@ def run(args: argparse.Namespace) -> int:
         from pilotnet.roadworld import closed_loop
 
         results["closed_loop"] = closed_loop(
-            model, km=args.km, seed=args.seed, progress=not args.quiet
+            model,
+            km=args.km,
+            seed=args.seed,
+            road_m=args.road_m,
+            fps=args.fps,
+            progress=not args.quiet,
         ).to_dict()
 
     md = ev.results_markdown(results)
