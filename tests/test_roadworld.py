@@ -54,9 +54,7 @@ def test_straight_road_no_steering_no_interventions():
 def test_constant_turn_on_a_straight_road_intervenes_every_sqrt_2_over_kappa_metres():
     """Steering 1/20 m: 1 m off centre after about sqrt(2 * 1 m * 20 m) = 6.3 m, then reset, and again."""
     kappa = 0.05
-    log = drive_world(
-        Constant(kappa), flat_world(), SMALL, SMALL.default_roi(), 126.0, fps=100.0
-    )
+    log = drive_world(Constant(kappa), flat_world(), SMALL, SMALL.default_roi(), 126.0, fps=100.0)
     # 1 m off after an arc of 20 * acos(1 - 1/20) = 6.35 m; frames (checks) come every 0.1 m, so
     # the check after 64 frames (6.4 m) is the first one past 1 m.
     step = flat_world().speed_mps / 100.0
