@@ -9,6 +9,7 @@ mentions "1164 neurons", which is the flattened size of a slightly different inp
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import torch
@@ -101,6 +102,23 @@ class PilotNet(nn.Module):
         x = self.normalize(x)  # (B, 3, 66, 200) in -1..1
         x = self.features(x)  # (B, 64, 1, 18)
         return self.head(x)  # (B, 1)
+
+    def forward_with_features(
+        self, x: torch.Tensor, keep: Callable[[torch.Tensor], torch.Tensor] | None = None
+    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """The same forward pass, also returning `keep(map)` for each conv layer's map after ReLU.
+
+        VisualBackProp reads these maps (keep = channel mean, so a large batch never holds all
+        five full feature stacks). Taking them here rather than through forward hooks saves five
+        hook calls per pass, a tenth of the mask's whole cost at batch 1.
+        """
+        x = self.normalize(x)
+        kept = []
+        for layer in self.features:
+            x = layer(x)
+            if isinstance(layer, nn.ReLU):
+                kept.append(x if keep is None else keep(x))  # (B, 24, 31, 98) ... (B, 64, 1, 18)
+        return self.head(x), kept
 
 
 def count_parameters(model: nn.Module) -> int:

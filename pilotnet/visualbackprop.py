@@ -7,9 +7,13 @@ an intermediate mask. Repeated down to the input, the last mask is min-max norma
 
 A deconvolution with all-ones weights and a single channel is separable: along each axis, output
 position o receives input i when i*s - p <= o < i*s - p + k. So `up(X) = A_h @ X @ A_w^T` with two
-small 0/1 matrices, cached per shape. That is exact (the test compares it with a brute-force scatter
-loop) and costs two tiny batched matmuls instead of a ConvTranspose2d launch per level, which is
-what keeps VisualBackProp under a few percent of the forward pass.
+small 0/1 matrices, built once per model and input size. That is exact (the test compares it with a
+brute-force scatter loop) and costs two tiny matmuls instead of a ConvTranspose2d launch per level.
+
+At batch 1 the arithmetic is negligible and the cost is the number of tensor operations, each some
+microseconds, so the code keeps that number down: PilotNet hands over its feature maps without
+forward hooks, the per-model plan is checked cheaply, and min-max uses amin/amax rather than the
+slower aminmax(dim). `benchmarks/bench_saliency.py` measures the result against the forward pass.
 """
 
 from __future__ import annotations
@@ -21,6 +25,8 @@ from functools import lru_cache
 
 import torch
 from torch import nn
+
+from pilotnet.model import PilotNet
 
 
 @dataclass
@@ -72,58 +78,121 @@ def _ones_deconv_matrix(
     return ((o >= start) & (o < start + k)).to(device, dtype).contiguous()
 
 
+def _deconv_matrices(
+    level: _Level, size_in: tuple[int, int], size: tuple[int, int], device, dtype
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(A_h, A_w^T) of up(X) = A_h @ X @ A_w^T from size_in onto size."""
+    a_h = _ones_deconv_matrix(
+        size_in[0], size[0], level.kernel[0], level.stride[0], level.padding[0], device, dtype
+    )
+    a_w = _ones_deconv_matrix(
+        size_in[1], size[1], level.kernel[1], level.stride[1], level.padding[1], device, dtype
+    )
+    return a_h, a_w.T.contiguous()
+
+
+def _apply(a_h: torch.Tensor, a_wt: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """A_h @ X @ A_w^T for each map of (B, 1, h, w) -> (B, 1, H, W)."""
+    b, _, h, w = x.shape
+    out_h, out_w = a_h.shape[0], a_wt.shape[1]
+    if b == 1:  # two plain GEMMs: half the per-call cost of the broadcast batched path
+        # Columns first: (h, w) @ (w, W) then (H, h) @ (h, W) is 40% fewer multiply-adds than
+        # rows first at every PilotNet level.
+        return (a_h @ (x.view(h, w) @ a_wt)).view(1, 1, out_h, out_w)
+    cols = x.view(b, h, w) @ a_wt  # (B, h, W): one (B*h, w) @ (w, W) GEMM
+    return torch.matmul(a_h, cols).view(b, 1, out_h, out_w)  # (B, 1, H, W)
+
+
 def upsample_ones(x: torch.Tensor, level: _Level, size: tuple[int, int]) -> torch.Tensor:
     """Ones-weight, zero-bias deconvolution of (B, 1, h, w) onto `size` (the layer below's h, w).
 
     Equal to ConvTranspose2d(1, 1, k, s, padding=p, output_padding=size - ((h-1)*s - 2p + k)) with
     weights 1, for any output padding, including the ones that public ports get wrong.
     """
-    b, _, h, w = x.shape
-    a_h = _ones_deconv_matrix(
-        h, size[0], level.kernel[0], level.stride[0], level.padding[0], x.device, x.dtype
-    )
-    a_wt = _ones_deconv_matrix(
-        w, size[1], level.kernel[1], level.stride[1], level.padding[1], x.device, x.dtype
-    ).T
-    # Columns first as one (B*h, w) @ (w, W) GEMM, then rows batched: A_h @ X @ A_w^T.
-    cols = (x.reshape(b * h, w) @ a_wt).view(b, h, size[1])  # (B, h, W)
-    return torch.matmul(a_h, cols).view(b, 1, size[0], size[1])  # (B, 1, H, W)
+    a_h, a_wt = _deconv_matrices(level, tuple(x.shape[-2:]), size, x.device, x.dtype)
+    return _apply(a_h, a_wt, x)
 
 
 def normalize_per_image(x: torch.Tensor) -> torch.Tensor:
     """Min-max normalise each image of (B, 1, H, W) to [0, 1]; a constant image becomes all zeros."""
-    lo, hi = torch.aminmax(x.flatten(1), dim=1)
-    lo, span = lo.view(-1, 1, 1, 1), (hi - lo).view(-1, 1, 1, 1)
-    # A dead network gives span 0: divide by 1 there so the mask is 0, not NaN.
-    return (x - lo) / torch.where(span > 0, span, torch.ones_like(span))
+    flat = x.flatten(1)
+    # amin and amax apart are three times faster than aminmax(dim=1) on CPU.
+    lo, hi = flat.amin(1).view(-1, 1, 1, 1), flat.amax(1).view(-1, 1, 1, 1)
+    # A dead network gives span 0; the smallest normal float keeps the mask 0 there, not NaN.
+    return (x - lo).div_((hi - lo).clamp_min_(torch.finfo(x.dtype).tiny))
 
 
-_LEVELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+class _ModelPlan:
+    """What VisualBackProp needs to know about one model, worked out once (see `_plan`)."""
+
+    def __init__(self, model: nn.Module):
+        # PilotNet hands its feature maps over directly; any other chain goes through hooks.
+        self.direct = isinstance(model, PilotNet) and type(model).forward is PilotNet.forward
+        self.key = self.key_of(model)
+        self.pairs = conv_relu_layers(model)
+        self.levels = [_Level(c.kernel_size, c.stride, c.padding) for c, _ in self.pairs]  # type: ignore[arg-type]
+        self.matrices: dict[tuple, list[tuple[torch.Tensor, torch.Tensor]]] = {}
+
+    def key_of(self, model: nn.Module) -> tuple[int, ...]:
+        """The identities of the layers the plan was derived from; a swapped layer changes it.
+
+        Walking all of a model's modules costs ~12 us, a tenth of VisualBackProp's own work at
+        batch 1, so for PilotNet only its feature chain is checked.
+        """
+        if self.direct:
+            return (id(model.features), *map(id, model.features))
+        return tuple(map(id, model.modules()))
+
+    def deconv_matrices(
+        self, averaged: list[torch.Tensor], images: torch.Tensor
+    ) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """(A_h, A_w^T) of up_j for every level j, built once per input size, device and dtype."""
+        dtype = averaged[0].dtype
+        key = (images.shape[-2], images.shape[-1], images.device, dtype)
+        mats = self.matrices.get(key)
+        if mats is None:
+            sizes = [(a.shape[-2], a.shape[-1]) for a in averaged]
+            below = [(images.shape[-2], images.shape[-1])] + sizes[:-1]  # up_j lands on these
+            mats = [
+                _deconv_matrices(lv, sizes[j], below[j], images.device, dtype)
+                for j, lv in enumerate(self.levels)
+            ]
+            self.matrices[key] = mats
+        return mats
 
 
-def _levels(model: nn.Module) -> tuple[list[tuple[nn.Conv2d, nn.Module]], list[_Level]]:
-    """The conv/ReLU pairs and their deconvolution parameters, cached per model.
-
-    The cache key is the identity of every submodule, so replacing a layer invalidates it; the
-    walk costs ~15 us against ~60 us for re-deriving the pairs, which matters at batch 1.
-    """
-    key = tuple(map(id, model.modules()))
-    cached = _LEVELS.get(model)
-    if cached is None or cached[0] != key:
-        pairs = conv_relu_layers(model)
-        levels = [_Level(c.kernel_size, c.stride, c.padding) for c, _ in pairs]  # type: ignore[arg-type]
-        cached = _LEVELS[model] = (key, pairs, levels)
-    return cached[1], cached[2]
+_PLANS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-@torch.no_grad()
-def visual_backprop(model: nn.Module, images: torch.Tensor) -> VisualBackPropResult:
-    """VisualBackProp masks for a batch of network inputs (B, C, H, W), with the model's output.
+def _plan(model: nn.Module) -> _ModelPlan:
+    """The model's plan, cached per model and rebuilt when one of its layers was replaced."""
+    plan = _PLANS.get(model)
+    if plan is None or plan.key != plan.key_of(model):
+        plan = _PLANS[model] = _ModelPlan(model)
+    return plan
 
-    One forward pass, no gradients. Hooks on the ReLUs collect the feature maps and are removed
-    before returning, also when the forward pass raises.
-    """
-    pairs, levels = _levels(model)
+
+def _has_own_hooks(model: nn.Module) -> bool:
+    """Whether calling `model` itself would run hooks that the direct path would skip."""
+    g = nn.modules.module
+    return bool(
+        model._forward_hooks
+        or model._forward_pre_hooks
+        or g._global_forward_hooks
+        or g._global_forward_pre_hooks
+    )
+
+
+def _channel_mean(x: torch.Tensor) -> torch.Tensor:
+    return x.mean(1, keepdim=True)  # (B, C, h, w) -> (B, 1, h, w)
+
+
+def _averaged_maps(
+    model: nn.Module, plan: _ModelPlan, images: torch.Tensor
+) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """The model's output and each conv layer's channel-mean map after ReLU, in one forward pass."""
+    if plan.direct and not _has_own_hooks(model):
+        return model.forward_with_features(images, keep=_channel_mean)  # type: ignore[operator]
     averaged: list[torch.Tensor] = []
     caller = threading.get_ident()
 
@@ -131,23 +200,37 @@ def visual_backprop(model: nn.Module, images: torch.Tensor) -> VisualBackPropRes
         # Hooks fire for every thread's forward pass; keep only this call's, so two threads
         # explaining one shared model (the explorer's tabs) never mix their maps.
         if threading.get_ident() == caller:
-            averaged.append(out.mean(1, keepdim=True))  # (B, 1, h, w)
+            averaged.append(_channel_mean(out))
 
-    hooks = [relu.register_forward_hook(keep_mean) for _conv, relu in pairs]
+    hooks = [relu.register_forward_hook(keep_mean) for _conv, relu in plan.pairs]
     try:
         output = model(images)  # (B, 1)
     finally:
         for h in hooks:
             h.remove()
-    if len(averaged) != len(pairs):
+    return output, averaged
+
+
+@torch.no_grad()
+def visual_backprop(model: nn.Module, images: torch.Tensor) -> VisualBackPropResult:
+    """VisualBackProp masks for a batch of network inputs (B, C, H, W), with the model's output.
+
+    One forward pass, no gradients. For PilotNet the feature maps come straight from
+    `PilotNet.forward_with_features`; for any other Conv2d + ReLU chain, hooks on the ReLUs collect
+    them and are removed before returning, also when the forward pass raises.
+    """
+    plan = _plan(model)
+    output, averaged = _averaged_maps(model, plan, images)
+    if len(averaged) != len(plan.pairs):
         raise RuntimeError(
-            f"expected {len(pairs)} feature maps, the forward pass gave {len(averaged)}"
+            f"expected {len(plan.pairs)} feature maps, the forward pass gave {len(averaged)}"
         )
+    mats = plan.deconv_matrices(averaged, images)
 
     n = len(averaged)
     intermediate: list[torch.Tensor] = [averaged[-1]] * n  # (B, 1, 1, 18) at the top
     for i in range(n - 2, -1, -1):
-        up = upsample_ones(intermediate[i + 1], levels[i + 1], tuple(averaged[i].shape[-2:]))
-        intermediate[i] = averaged[i] * up  # out of place: `averaged` stays the averaged maps
-    full = upsample_ones(intermediate[0], levels[0], tuple(images.shape[-2:]))  # (B, 1, 66, 200)
+        # Out of place, so `averaged` stays the averaged maps.
+        intermediate[i] = averaged[i] * _apply(*mats[i + 1], intermediate[i + 1])
+    full = _apply(*mats[0], intermediate[0])  # (B, 1, 66, 200)
     return VisualBackPropResult(averaged, intermediate, normalize_per_image(full), output)

@@ -300,3 +300,70 @@ def test_threads_sharing_one_model_get_their_own_maps():
     for i in range(4):
         for mask in got[i]:
             torch.testing.assert_close(mask, expected[i])
+
+
+def test_pilotnet_direct_path_equals_the_hook_path():
+    """PilotNet's feature maps taken directly give exactly what forward hooks on its ReLUs give."""
+    model = trained_looking_pilotnet(6)
+    x = torch.rand(3, 3, 66, 200) * 255
+    direct = visual_backprop(model, x)
+    calls: list[int] = []
+    handle = model.register_forward_hook(lambda _m, _i, _o: calls.append(1))  # forces hooks
+    try:
+        hooked = visual_backprop(model, x)
+    finally:
+        handle.remove()
+    assert calls == [1], "a hook on the model itself must still run"
+    pairs = zip(
+        direct.averaged + direct.intermediate, hooked.averaged + hooked.intermediate, strict=True
+    )
+    for a, b in pairs:
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    torch.testing.assert_close(direct.mask, hooked.mask, rtol=0, atol=0)
+    torch.testing.assert_close(direct.output, hooked.output, rtol=0, atol=0)
+
+
+def test_a_replaced_pilotnet_conv_is_picked_up():
+    """Swapping conv 4 of a PilotNet (3x3/1 -> 3x3/1 padded 1 here) after a first call is seen."""
+    model = trained_looking_pilotnet(7)
+    x = torch.rand(1, 3, 66, 200) * 255
+    visual_backprop(model, x)
+    model.features[6] = nn.Conv2d(48, 64, 3, 1, padding=1)
+    model.features[8] = nn.Conv2d(64, 64, 3, 1)
+    model.head[1] = nn.Linear(64 * 3 * 20, 100)
+    r = visual_backprop(model, x)
+    _, _, mask = brute_force_vbp(model, x)
+    assert [tuple(a.shape[-2:]) for a in r.averaged][2:] == [(5, 22), (5, 22), (3, 20)]
+    torch.testing.assert_close(r.mask[:, 0].double(), mask, rtol=1e-4, atol=1e-5)
+
+
+def test_threads_sharing_one_hooked_chain_get_their_own_maps():
+    """The hook path (any Conv2d + ReLU chain) keeps each thread's maps apart too."""
+    import threading
+
+    torch.manual_seed(8)
+    model = nn.Sequential(nn.Conv2d(3, 4, 3, 2), nn.ReLU(), nn.Conv2d(4, 4, 3, 1), nn.ReLU())
+    for m in model:
+        if isinstance(m, nn.Conv2d):
+            nn.init.constant_(m.bias, 0.1)
+    inputs = [torch.rand(2, 3, 21, 25) for _ in range(4)]
+    expected = [visual_backprop(model, x).mask for x in inputs]
+    errors: list[BaseException] = []
+    got: dict[int, list[torch.Tensor]] = {i: [] for i in range(4)}
+
+    def work(i: int) -> None:
+        try:
+            for _ in range(20):
+                got[i].append(visual_backprop(model, inputs[i]).mask)
+        except BaseException as e:  # surfaced below: a thread's exception is otherwise lost
+            errors.append(e)
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    for i in range(4):
+        for mask in got[i]:
+            torch.testing.assert_close(mask, expected[i])
