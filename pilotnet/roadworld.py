@@ -76,6 +76,19 @@ class Wander:
         return d, np.arctan(dd)
 
 
+def sample_positions(world, fps: float = 10.0, max_frames: int | None = None) -> np.ndarray:
+    """Arc lengths (m) of the frames a drive at `fps` takes; at most `max_frames`, spread evenly
+    over the whole drive.
+
+    Spreading matters: roads start straight, so the first 100 frames at 10 fps hold almost no
+    curve, and a model trained on them steers curves badly in closed loop.
+    """
+    s = np.arange(START_S, world.length - END_MARGIN_M, float(world.speed_mps) / fps)
+    if max_frames is not None and len(s) > max_frames:
+        s = s[np.linspace(0, len(s) - 1, max_frames).round().astype(np.int64)]
+    return s
+
+
 def world_samples(
     world,
     camera,
@@ -92,8 +105,9 @@ def world_samples(
 ) -> SampleSet:
     """Samples from one drive through `world` (see the module docstring), rendered by `camera`.
 
-    `jpeg_quality` passes each view through JPEG as recordings store them (None: not); `noise`
-    is the renderer's sensor noise.
+    `max_frames` caps the frames, spread over the drive (`sample_positions`); `jpeg_quality`
+    passes each view through JPEG as recordings store them (None: not); `noise` is the
+    renderer's sensor noise.
     """
     import cv2
 
@@ -103,9 +117,7 @@ def world_samples(
     rng = np.random.default_rng([seed, 0xD17E])
     renderer = Renderer(world, camera, noise=noise)
     v = float(world.speed_mps)
-    s = np.arange(START_S, world.length - END_MARGIN_M, v / fps)
-    if max_frames is not None:
-        s = s[:max_frames]
+    s = sample_positions(world, fps, max_frames)
     d_w, psi_w = (wander or Wander()).offsets(rng, s)
     inputs, labels, views = [], [], []
     for k, s_k in enumerate(s):

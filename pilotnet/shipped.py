@@ -28,16 +28,16 @@ VAL_SEED_OFFSET = 500
 class ShipRecipe:
     """How much road-world data the shipped model sees and how long it trains."""
 
-    train_worlds: int = 96  # seeds 0..95, scenarios in turn
-    frames_per_world: int = 100  # at 10 fps
-    shifted_views: int = 2  # extra views per frame from shifted/rotated poses
+    train_worlds: int = 120  # seeds 0..119, scenarios in turn
+    frames_per_world: int = 100  # from the 10 fps drive, spread over the whole road
+    shifted_views: int = 3  # extra views per frame from shifted/rotated poses
     val_worlds: int = 12
     val_frames_per_world: int = 30
     road_m: float = 800.0
     render_width: int = 640  # the recordings' size: no gap between training and use
     render_height: int = 360
     steps: int = 4000
-    batch_size: int = 32
+    batch_size: int = 64
     lr: float = 1e-3
     mirror: bool = True  # flipped views with negated labels: a left curve teaches a right one
     photometric: float = 0.2  # brightness / contrast / colour jitter

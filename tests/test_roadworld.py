@@ -10,7 +10,13 @@ import torch
 
 pytest.importorskip("pilotnet.sim.render")
 
-from pilotnet.roadworld import START_S, drive_world, lane_label, world_samples  # noqa: E402
+from pilotnet.roadworld import (  # noqa: E402
+    START_S,
+    drive_world,
+    lane_label,
+    sample_positions,
+    world_samples,
+)
 from pilotnet.sim.camera import Camera  # noqa: E402
 from pilotnet.sim.road import Centreline  # noqa: E402
 from pilotnet.sim.world import Lighting, RoadStyle, World  # noqa: E402
@@ -80,14 +86,25 @@ def test_world_samples_labels_come_from_the_rendered_pose():
     assert s.inputs.dtype == torch.uint8 and s.inputs.shape[1:] == (3, 66, 200)
     L = 2 * w.speed_mps
     r = Renderer(w, SMALL, noise=False)
-    for k in range(3):
-        s_k = START_S + k * w.speed_mps / 10.0
+    for k, s_k in enumerate(sample_positions(w, 10.0, 3)):
         assert s.labels[3 * k].item() == pytest.approx(0.0, abs=1e-9)
         for j in (1, 2):
             d = -s.labels[3 * k + j].item() * L**2 / 6
             assert 0 < abs(d) <= 1.0
-            img = r.render(w.pose(s_k, d, 0.0), s_k, k / 10.0, labels=False).image
+            t = (s_k - START_S) / w.speed_mps
+            img = r.render(w.pose(s_k, d, 0.0), s_k, t, labels=False).image
             want = to_network_input(img, roi)[0]
             assert (s.inputs[3 * k + j].float() - want).abs().max() <= 1.0
     # Distinct views really differ (a shift moves the road in the image).
     assert (s.inputs[1].float() - s.inputs[0].float()).abs().mean() > 1.0
+
+
+def test_capped_samples_are_spread_over_the_whole_drive():
+    """max_frames picks frames across the road, not its (straight) start: first at the start,
+    last at the end, 10 fps spacing multiples in between."""
+    w = flat_world()
+    every = sample_positions(w, 10.0)
+    picked = sample_positions(w, 10.0, 5)
+    assert len(picked) == 5 and picked[0] == every[0] and picked[-1] == every[-1]
+    assert np.all(np.isin(picked, every))
+    assert len(sample_positions(w, 10.0, 10**6)) == len(every)
