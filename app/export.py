@@ -186,7 +186,8 @@ def export_analysed(
 ) -> Path:
     """A copy of the log (frames start..end) with predicted steering and saliency as extra topics.
 
-    Camera frames are re-encoded as JPEG (quality 95); the driver's steering is kept as 1/m. Extra
+    Camera frames are copied as stored (raw-pixel logs get JPEG, quality 95); the driver's steering
+    is kept as 1/m. Extra
     topics: PREDICTED_TOPIC (JSON, 1/m), MASK_TOPIC (mono PNG, 66x200 mask) and SALIENT_TOPIC (the
     camera frame with the mask lit, JPEG). Corrupt frames are skipped and counted in the metadata.
     """
@@ -220,7 +221,8 @@ def export_analysed(
                     continue
                 a: FrameAnalysis = analyzer.analyse(frame.image, roi, method)
                 t = int(frame.timestamp_ns)
-                w.add_frame(t, frame.image, steering=frame.steering)
+                # The camera frame as stored, bit for bit; pixels only for raw-image logs.
+                w.add_frame(t, rec.encoded_image(i) or frame.image, steering=frame.steering)
                 w.add_json(
                     PREDICTED_TOPIC,
                     t,

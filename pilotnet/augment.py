@@ -39,7 +39,10 @@ import cv2
 import numpy as np
 
 RETURN_TIME_S = 2.0  # the paper's "returns to the lane centre in 2 seconds"
-MIN_SPEED_MPS = 2.0  # below this the 2 s path is so short the correction explodes; clamp
+# Below this speed the 2 s return path is held at 10 m. At walking pace a 2 s return is a
+# parking manoeuvre: with a 0.8 m side camera at 2 m/s it asked for 0.3 1/m, past a car's lock
+# (about 0.2 1/m), and such frames dominated the loss of the Udacity check.
+MIN_SPEED_MPS = 5.0
 
 
 @dataclass(frozen=True)
@@ -166,7 +169,7 @@ def corrected_steering(
 ) -> float | np.ndarray:
     """The label (1/m) that brings a car displaced right by shift_m, yawed right by yaw_rad, back in 2 s.
 
-    kappa = steering - sign * (6 d / L^2 + 4 psi / L), L = max(v, 2 m/s) * T; see the module text.
+    kappa = steering - sign * (6 d / L^2 + 4 psi / L), L = max(v, 5 m/s) * T; see the module text.
     `right_positive` says which way positive steering turns (False: positive turns left, as in ROS).
     """
     L = np.maximum(np.asarray(speed_mps, np.float64), MIN_SPEED_MPS) * return_time_s

@@ -636,6 +636,19 @@ class Recording:
         """uint8 (H, W, 3) RGB pixels of frame i."""
         return self._image(self._camera, self._camera_kind, self._check(i), unchanged=False)
 
+    def encoded_image(self, i: int) -> bytes | None:
+        """Frame i's JPEG/PNG/WebP bytes exactly as stored, or None for raw pixel messages.
+
+        Lets a copy of the log keep the camera frames bit for bit instead of re-encoding them.
+        """
+        j = self._check(i)
+        if self._camera_kind != "compressed":
+            return None
+        _, msg = self._log.message(self._camera, j)
+        data = _get(msg, "data", b"")
+        data = base64.b64decode(data) if isinstance(data, str) else bytes(data)
+        return data if sniff_image_format(data) else None
+
     def _check(self, i: int) -> int:
         n = len(self)
         if not -n <= i < n:

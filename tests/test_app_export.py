@@ -76,6 +76,9 @@ def test_analysed_log_carries_predictions_and_masks(log, model, tmp_path):
         assert mask.shape == (66, 200)
         np.testing.assert_allclose(mask / 255.0, a.mask, atol=1 / 255 + 1e-6)
         assert rec.steering_at(1) == pytest.approx(src.steering_at(1), abs=1e-9)
+        # The camera frames are the source's bytes, not a re-encoding.
+        assert rec.encoded_image(0) == src.encoded_image(0) is not None
+        np.testing.assert_array_equal(rec.image(4), src.image(5))
 
 
 def test_failures_leave_no_partial_file_and_never_overwrite(log, model, tmp_path):

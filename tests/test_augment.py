@@ -164,8 +164,10 @@ def test_side_cameras_and_sign_conventions():
     right = side_camera_steering(0.0, 0.8, 15.0, right_positive=True)
     assert left > 0 > right and left == pytest.approx(-right)
     assert left == pytest.approx(6 * 0.8 / 30.0**2)
-    # Slow logs: the look-ahead is clamped at 2 m/s so the label stays bounded.
-    assert corrected_steering(0.0, 1.0, 0.0, 0.0) == corrected_steering(0.0, 1.0, 0.0, 2.0)
+    # Slow logs: the return path is held at 2 s x 5 m/s, so a 1 m shift asks for 6 / 10^2 1/m
+    # at most, well inside a car's lock (about 0.2 1/m).
+    assert corrected_steering(0.0, 1.0, 0.0, 0.0) == corrected_steering(0.0, 1.0, 0.0, 5.0)
+    assert abs(corrected_steering(0.0, 1.0, 0.0, 0.5)) == pytest.approx(0.06)
     arr = corrected_steering(np.zeros(3), np.array([0.0, 1.0, -1.0]), 0.0, 10.0)
     assert arr.shape == (3,) and arr[0] == 0 and arr[1] == -arr[2]
 

@@ -22,7 +22,7 @@ from mcap_dialects import (
 
 from pilotnet import CorruptFrameError, RecordingError, RecordingWriter, Roi, open_recording
 from pilotnet.mcap_index import McapIndex
-from pilotnet.recordings import RecordingWarning, align_steering
+from pilotnet.recordings import RecordingWarning, align_steering, decode_compressed
 from pilotnet.vehicle import Vehicle
 
 
@@ -143,6 +143,13 @@ def test_foxglove_protobuf_compressed_and_raw(tmp_path, raw):
         np.testing.assert_array_equal(rec[2].image, pattern(2))
         assert rec[2].steering is None
         assert np.isnan(rec.steering).all()
+        # The stored bytes come back for compressed frames only; raw pixels have none.
+        stored = rec.encoded_image(2)
+        if raw:
+            assert stored is None
+        else:
+            assert stored is not None and stored.startswith(b"\x89PNG")
+            np.testing.assert_array_equal(decode_compressed(stored), pattern(2))
 
 
 def test_foxglove_json_with_base64_images_and_json_steering(tmp_path):
