@@ -1,7 +1,7 @@
 """Rebuild the shipped model from nothing: render road-world drives, train, write the weights.
 
 `pilotnet train --ship` runs `rebuild_shipped`: training worlds use seeds 0..N-1 (every scenario
-in turn), validation worlds seeds 500.., and everything evaluated afterwards seeds >= 1000, so the
+in turn, then extra mixed-random worlds), validation worlds seeds 500.., and everything evaluated afterwards seeds >= 1000, so the
 evaluation roads are never seen in training. Samples are rendered at 640x360 like the recordings
 and passed through JPEG as the recordings store them. Data generation uses `workers` processes; training is the ordinary loop of
 `pilotnet.train`, resumable from OUT/checkpoint.pt.
@@ -29,6 +29,9 @@ class ShipRecipe:
     """How much road-world data the shipped model sees and how long it trains."""
 
     train_worlds: int = 120  # seeds 0..119, scenarios in turn
+    # Seeds 120.. of mixed-random only: the broadest scenario (lane count, which lane, markings,
+    # edges all vary), where rare combinations (the middle of three lanes) were driven worst.
+    extra_mixed_worlds: int = 40
     frames_per_world: int = 100  # from the 10 fps drive, spread over the whole road
     shifted_views: int = 3  # extra views per frame from shifted/rotated poses
     val_worlds: int = 12
@@ -51,13 +54,13 @@ def _world_job(args: tuple) -> SampleSet:
     """One world's samples (runs in a worker process)."""
     import torch
 
-    from pilotnet.roadworld import TRAIN_SCENARIOS, world_samples
+    from pilotnet.roadworld import world_samples
     from pilotnet.sim.camera import Camera
     from pilotnet.sim.scenarios import make_world
 
     torch.set_num_threads(1)  # one process per core: threads inside would only contend
-    k, seed, frames, views, road_m, w, h = args
-    world = make_world(TRAIN_SCENARIOS[k % len(TRAIN_SCENARIOS)], seed, road_m)
+    scenario, seed, frames, views, road_m, w, h = args
+    world = make_world(scenario, seed, road_m)
     cam = Camera(width=w, height=h)
     roi = Camera().default_roi()
     return world_samples(
@@ -66,19 +69,30 @@ def _world_job(args: tuple) -> SampleSet:
 
 
 def _jobs(r: ShipRecipe) -> list[tuple]:
-    """One job per world: (index, seed, frames, views, road_m, width, height); training first."""
+    """One job per world: (scenario, seed, frames, views, road_m, width, height); training
+    worlds first, then validation worlds."""
+    from pilotnet.roadworld import TRAIN_SCENARIOS
+
     size = (r.road_m, r.render_width, r.render_height)
-    jobs = [(k, k, r.frames_per_world, r.shifted_views, *size) for k in range(r.train_worlds)]
+    train = [(TRAIN_SCENARIOS[k % len(TRAIN_SCENARIOS)], k) for k in range(r.train_worlds)]
+    train += [("mixed-random", r.train_worlds + j) for j in range(r.extra_mixed_worlds)]
+    jobs = [(name, seed, r.frames_per_world, r.shifted_views, *size) for name, seed in train]
     jobs += [
-        (k, VAL_SEED_OFFSET + k, r.val_frames_per_world, r.shifted_views, *size)
+        (
+            TRAIN_SCENARIOS[k % len(TRAIN_SCENARIOS)],
+            VAL_SEED_OFFSET + k,
+            r.val_frames_per_world,
+            r.shifted_views,
+            *size,
+        )
         for k in range(r.val_worlds)
     ]
     return jobs
 
 
 def _cache_name(job: tuple) -> str:
-    k, seed, frames, views, road_m, w, h = job
-    return f"world-k{k}-seed{seed}-f{frames}-v{views}-{road_m:g}m-{w}x{h}.pt"
+    scenario, seed, frames, views, road_m, w, h = job
+    return f"world-{scenario}-seed{seed}-f{frames}-v{views}-{road_m:g}m-{w}x{h}.pt"
 
 
 def generate(
@@ -124,8 +138,9 @@ def generate(
         for i in todo:
             keep(i, _world_job(jobs[i]))
     bar.close()
-    train_set = concat([results[i] for i in range(r.train_worlds)])
-    val_set = concat([results[i] for i in range(r.train_worlds, len(jobs))])
+    n_train = r.train_worlds + r.extra_mixed_worlds
+    train_set = concat([results[i] for i in range(n_train)])
+    val_set = concat([results[i] for i in range(n_train, len(jobs))])
     train_set.weights = torch.from_numpy(
         curve_weights(train_set.labels.numpy(), max_ratio=r.curve_max_ratio)
     )
@@ -167,7 +182,8 @@ def rebuild_shipped(
     roi = Camera().default_roi()
     prov = {
         "data": "road world (pilotnet.sim) only: procedurally generated, no third-party images",
-        "train_worlds": f"seeds 0..{r.train_worlds - 1}, scenarios in turn",
+        "train_worlds": f"seeds 0..{r.train_worlds - 1}, scenarios in turn; seeds "
+        f"{r.train_worlds}..{r.train_worlds + r.extra_mixed_worlds - 1} mixed-random",
         "validation_worlds": f"seeds {VAL_SEED_OFFSET}..{VAL_SEED_OFFSET + r.val_worlds - 1}",
         "recipe": r.to_dict(),
         "rebuild": "pilotnet train --ship",
