@@ -21,6 +21,7 @@ DRIVER = (80, 170, 255)  # blue: the human driver
 CLASS1 = (40, 110, 255)  # the paper's Figure 8: blue Class 1, red Class 2, yellow whole image
 CLASS2 = (230, 40, 40)
 WHOLE = (240, 200, 0)
+LIT = (40, 255, 120)  # salient pixels: a green-cyan, distinct from the ROI's pure green
 
 
 def canvas(height: int, width: int, color: tuple[int, int, int] = BACKGROUND) -> np.ndarray:
@@ -78,15 +79,15 @@ def gray_map(values: np.ndarray) -> np.ndarray:
 def overlay_mask(rgb: np.ndarray, mask: np.ndarray, strength: float = 0.85) -> np.ndarray:
     """Salient objects as in the paper's monitor: a dimmed camera image with the mask lit in green.
 
-    rgb uint8 (H, W, 3), mask float (H, W) in [0, 1].
+    rgb uint8 (H, W, 3), mask float (H, W) in [0, 1]. Per pixel, with w = strength * mask:
+    0.55 * rgb * (1 - w) + LIT * w. One OpenCV blend instead of float32 numpy temporaries: the
+    monitor does this twice per frame, and it was half of composing one.
     """
-    m = np.clip(mask.astype(np.float32), 0.0, 1.0)[..., None]  # (H, W, 1)
-    base = rgb.astype(np.float32) * 0.55
-    lit = np.array(
-        [40.0, 255.0, 120.0], np.float32
-    )  # a green-cyan, distinct from the ROI's pure green
-    out = base * (1 - strength * m) + lit * strength * m
-    return np.clip(out, 0, 255).astype(np.uint8)
+    w = cv2.min(cv2.max(np.asarray(mask, np.float32), 0.0), 1.0) * strength  # (H, W)
+    base = cv2.convertScaleAbs(rgb, alpha=0.55)
+    lit = np.empty_like(base)
+    lit[:] = LIT
+    return cv2.blendLinear(base, lit, 1.0 - w, w)
 
 
 def stack_rows(rows: Sequence[np.ndarray], width: int, gap: int = 0) -> np.ndarray:

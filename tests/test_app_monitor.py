@@ -62,6 +62,18 @@ def test_overlay_leaves_unmasked_pixels_dimmed_and_lights_masked_ones():
     assert out[0, 0, 1] > 200 and out[0, 0, 0] < 100, "a fully salient pixel is green"
 
 
+def test_overlay_equals_the_blend_formula_to_one_grey_level():
+    """0.55 * rgb * (1 - w) + LIT * w with w = 0.85 * mask, computed in float64 as a reference."""
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, (37, 53, 3), dtype=np.uint8)
+    mask = rng.uniform(-0.2, 1.2, (37, 53)).astype(np.float32)  # out of range clips to [0, 1]
+    w = 0.85 * np.clip(mask, 0, 1)[..., None]
+    ref = 0.55 * rgb * (1 - w) + np.array(draw.LIT, np.float64) * w
+    out = draw.overlay_mask(rgb, mask)
+    assert out.dtype == np.uint8 and out.shape == rgb.shape
+    assert np.abs(out.astype(np.float64) - ref).max() <= 1.0
+
+
 def test_layers_build_up_reveals_one_intermediate_mask_per_step(analysis):
     """Step 0: no intermediate mask yet; step 5: all five and the final mask (Figure 3)."""
     a = analysis
