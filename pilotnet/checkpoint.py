@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 
+from pilotnet.atomic import write_atomically
 from pilotnet.errors import CheckpointError
 from pilotnet.model import PilotNet, PilotNetConfig
 from pilotnet.preprocess import COLOR_SPACE, INPUT_HEIGHT, INPUT_WIDTH, Roi
@@ -66,22 +66,7 @@ def save_checkpoint(
         "provenance": prov,
         "extra": extra or {},
     }
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(blob, tmp)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a checkpoint is an ordinary file
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+    return write_atomically(path, lambda tmp: torch.save(blob, tmp))
 
 
 def load_checkpoint(path: str | os.PathLike | None = None) -> Checkpoint:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import csv
 import io
 import os
-import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 from torch import nn
 
+from pilotnet.atomic import write_atomically
 from pilotnet.errors import PilotNetError
 from pilotnet.preprocess import Roi, crop_resize, to_network_input
 from pilotnet.shift import (
@@ -197,16 +197,8 @@ def _atomic_write(path: Path, write, overwrite: bool) -> Path:
     if path.exists() and not overwrite:
         raise PilotNetError(f"{path}: already exists; pass overwrite (--overwrite) to replace it")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; a report is an ordinary file
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    # The temporary keeps the extension: matplotlib picks the format by it.
+    return write_atomically(path, write, suffix=path.suffix)
 
 
 def parse_formats(formats: str | Iterable[str]) -> list[str]:

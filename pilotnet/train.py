@@ -15,7 +15,6 @@ import copy
 import csv
 import math
 import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -26,6 +25,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from pilotnet.atomic import write_atomically
 from pilotnet.checkpoint import load_checkpoint, save_checkpoint
 from pilotnet.dataset import SampleSet
 from pilotnet.errors import CheckpointError
@@ -163,13 +163,15 @@ def validate(model: nn.Module, samples: SampleSet, scale: float = 1.0) -> dict:
 
 def write_csv(path: Path, history: list[dict]) -> None:
     """The loss history as CSV, written atomically."""
-    tmp = _tmp_next_to(path)
-    with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
-        w.writeheader()
-        for row in history:
-            w.writerow({k: row.get(k, "") for k in CSV_FIELDS})
-    os.replace(tmp, path)
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+            w.writeheader()
+            for row in history:
+                w.writerow({k: row.get(k, "") for k in CSV_FIELDS})
+
+    write_atomically(path, write)
 
 
 def plot_losses(path: Path, history: list[dict]) -> None:
@@ -189,20 +191,10 @@ def plot_losses(path: Path, history: list[dict]) -> None:
     ax.grid(True, alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    tmp = _tmp_next_to(path)
-    fig.savefig(tmp, format="png")
-    plt.close(fig)
-    os.replace(tmp, path)
-
-
-def _tmp_next_to(path: Path) -> str:
-    """A temporary file beside `path`, readable like any new file (mkstemp makes it owner-only)."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.fchmod(fd, 0o666 & ~umask)
-    os.close(fd)
-    return tmp
+    try:
+        write_atomically(path, lambda tmp: fig.savefig(tmp, format="png"))
+    finally:
+        plt.close(fig)
 
 
 def train(

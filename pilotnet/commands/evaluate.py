@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-import tempfile
 from pathlib import Path
 
+from pilotnet.atomic import write_atomically
 from pilotnet.errors import PilotNetError
 
 
@@ -52,10 +51,7 @@ def write_text(path: Path, text: str, overwrite: bool) -> None:
         raise PilotNetError(f"{path}: already exists (pass --overwrite to replace it)")
     if not path.parent.is_dir():
         raise PilotNetError(f"{path}: folder {path.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    write_atomically(path, lambda tmp: tmp.write_text(text))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from pilotnet.atomic import write_atomically
 from pilotnet.errors import PilotNetError
 
 
@@ -69,8 +70,6 @@ def _list(args: argparse.Namespace) -> int:
 
 
 def _frame(args: argparse.Namespace) -> int:
-    import os
-    import tempfile
 
     import cv2
 
@@ -88,13 +87,11 @@ def _frame(args: argparse.Namespace) -> int:
     world = make_world(args.scenario, args.seed, args.s + 400.0)
     res = Renderer(world).render(world.pose(args.s, args.offset, args.yaw), args.s, 0.0)
     for path, img in ((out, res.image), (lab_out, colorize(res.labels))):
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-        os.close(fd)
-        try:
-            if not cv2.imwrite(tmp, cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+
+        def write_png(tmp: Path, path: Path = path, img=img) -> None:
+            if not cv2.imwrite(str(tmp), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
                 raise PilotNetError(f"{path}: could not write the PNG")
-            os.replace(tmp, path)
-        finally:
-            Path(tmp).unlink(missing_ok=True)
+
+        write_atomically(path, write_png, suffix=".png")
         print(f"wrote {path}")
     return 0
