@@ -13,7 +13,7 @@ from functools import cached_property
 import numpy as np
 import torch
 
-from pilotnet.preprocess import Roi, crop_resize, mask_to_frame, to_network_input
+from pilotnet.preprocess import Roi, crop_resize, mask_to_frame, roi_to_network_input
 from pilotnet.visualbackprop import VisualBackPropResult, visual_backprop
 
 DEFAULT_METHOD = "visualbackprop"
@@ -62,7 +62,9 @@ class Analyzer:
             return self.model(x)[:, 0].numpy().astype(np.float64)
 
     def analyse(self, frame: np.ndarray, roi: Roi, method: str = DEFAULT_METHOD) -> FrameAnalysis:
-        x = to_network_input(frame, roi)  # (1, 3, 66, 200)
+        # The ROI crop once (INTER_AREA shrinking is a third of this call), then YUV from it.
+        roi_rgb = crop_resize(frame, roi)  # (66, 200, 3) RGB
+        x = roi_to_network_input(roi_rgb)  # (1, 3, 66, 200), the same as to_network_input(frame)
         vbp = visual_backprop(self.model, x)
         if method == DEFAULT_METHOD:
             mask = vbp.mask[0, 0].numpy()  # (66, 200)
@@ -73,7 +75,7 @@ class Analyzer:
         return FrameAnalysis(
             frame=frame,
             roi=roi,
-            roi_rgb=crop_resize(frame, roi),
+            roi_rgb=roi_rgb,
             x=x,
             prediction=float(vbp.output[0, 0]),
             method=method,
