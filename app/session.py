@@ -40,6 +40,7 @@ from app.geometry import GroundCamera
 from app.monitor import FrameInfo
 from app.scene import RoadScene
 from app.shiftview import CurveRequest, CurveWorker, class1_of, predict_roi, shifted_test_image
+from app.threads import run_in_background_priority
 from pilotnet.errors import PilotNetError
 from pilotnet.preprocess import Roi
 
@@ -357,6 +358,7 @@ class ClientSession(Controls):
         self._export_thread.start()
 
     def _run_export(self, kind: str, info: RecordingInfo, lo: int, hi: int, method: str) -> None:
+        run_in_background_priority()
         bar = self.gui_progress
         bar.value, bar.visible, bar.animated = 0.0, True, True
 
@@ -579,6 +581,7 @@ class ClientSession(Controls):
         It runs beside the monitor's worker, so a new frame is never held up by these panels;
         after a frame change it first waits SETTLE_S for more input (the user may be scrubbing).
         """
+        run_in_background_priority()
         last_key = None
         while not self._closed.is_set():
             self._panel_wake.wait()

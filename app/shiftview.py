@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 import torch
 
+from app.threads import run_in_background_priority
 from pilotnet.preprocess import Roi, crop_resize, to_network_input
 from pilotnet.shift import (
     DEFAULT_SHIFTS,
@@ -125,6 +126,7 @@ class CurveWorker:
         self._wake.set()
 
     def _run(self) -> None:
+        run_in_background_priority()
         while True:
             self._wake.wait()
             self._wake.clear()
