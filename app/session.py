@@ -48,7 +48,11 @@ if TYPE_CHECKING:
     from app.server import Explorer
 
 SCENE_PLAYBACK_HZ = 4.0  # during playback the 3D view follows at this rate (it costs ~20 ms)
-SETTLE_S = 0.3  # quiet time after a new frame before the secondary panels are computed
+# Quiet time after a new frame before the secondary panels (layers, shift test, 3D view) are
+# computed and pushed. Each pushed image costs the browser tens of milliseconds, so panels drawn
+# between the steps of someone stepping through frames (about 3 steps a second) delay the next
+# monitor image: at 0.3 s the step latency was 1.46x a bare viser app's, at 1.0 s 1.18x.
+SETTLE_S = 0.6
 MAX_PUSH_HZ = 40.0  # the browser shows ~30 images/s; more only builds a queue
 
 
