@@ -47,7 +47,10 @@ from pilotnet.preprocess import Roi
 if TYPE_CHECKING:
     from app.server import Explorer
 
-SCENE_PLAYBACK_HZ = 4.0  # during playback the 3D view follows at this rate (it costs ~20 ms)
+# During playback the 3D view and the time text follow at these rates: each 3D update costs the
+# server ~20 ms and the browser a software-WebGL redraw of the whole viewport.
+SCENE_PLAYBACK_HZ = 1.0
+TEXT_PLAYBACK_HZ = 4.0
 # Quiet time after a new frame before the secondary panels (layers, shift test, 3D view) are
 # computed and pushed. Each pushed image costs the browser tens of milliseconds, so panels drawn
 # between the steps of someone stepping through frames (about 3 steps a second) delay the next
@@ -122,6 +125,7 @@ class ClientSession(Controls):
         self._class1: np.ndarray | None = None
         self._scene_key: tuple | None = None
         self._scene_time = 0.0
+        self._text_time = 0.0
         self.curves = CurveWorker(explorer.model, self._dirty.set)
         self._quiet = False  # set while the worker moves a slider itself (playback)
         self._render_started = 0.0
@@ -557,11 +561,19 @@ class ClientSession(Controls):
             img = monitor.compose_monitor(a, camera, finfo)
             if self._closed.is_set():
                 return  # the tab went away while we computed
+            now = time.monotonic()
+            # While playing, the readout strip in the image carries frame and time; the text
+            # beside the slider follows at TEXT_PLAYBACK_HZ (each re-render costs the browser).
+            text = not s.playing or now - self._text_time >= 1.0 / TEXT_PLAYBACK_HZ
             with self.client.atomic():
                 self.gui_monitor.image = img
-                self.gui_time.content = (
-                    f"t = {t_s:.2f} s of {info.duration_s:.2f} s, frame {s.frame + 1} of {len(rec)}"
-                )
+                if text:
+                    self.gui_time.content = (
+                        f"t = {t_s:.2f} s of {info.duration_s:.2f} s, "
+                        f"frame {s.frame + 1} of {len(rec)}"
+                    )
+            if text:
+                self._text_time = now
             self._monitor_key = key
             done = time.monotonic()
             self.stats["monitor_ms"].append(1000 * (done - t_begin))
