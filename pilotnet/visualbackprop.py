@@ -96,8 +96,8 @@ def _apply(a_h: torch.Tensor, a_wt: torch.Tensor, x: torch.Tensor) -> torch.Tens
     b, _, h, w = x.shape
     out_h, out_w = a_h.shape[0], a_wt.shape[1]
     if b == 1:  # two plain GEMMs: half the per-call cost of the broadcast batched path
-        # Columns first: (h, w) @ (w, W) then (H, h) @ (h, W) is 40% fewer multiply-adds than
-        # rows first at every PilotNet level.
+        # Columns first: (h, w) @ (w, W) then (H, h) @ (h, W) takes a third or more fewer
+        # multiply-adds than rows first at every PilotNet level (1.0 M, not 1.5 M, at the input).
         return (a_h @ (x.view(h, w) @ a_wt)).view(1, 1, out_h, out_w)
     cols = x.view(b, h, w) @ a_wt  # (B, h, W): one (B*h, w) @ (w, W) GEMM
     return torch.matmul(a_h, cols).view(b, 1, out_h, out_w)  # (B, 1, H, W)
