@@ -267,8 +267,7 @@ def main() -> int:
     from playwright.sync_api import sync_playwright
 
     from app import server as app_server
-    from pilotnet.checkpoint import SHIPPED_MODEL
-    from pilotnet.commands.serve import resolve_model
+    from pilotnet.checkpoint import SHIPPED_MODEL, resolve_model
 
     spec = args.model or (None if SHIPPED_MODEL.exists() else "untrained")
     model, label = resolve_model(spec)

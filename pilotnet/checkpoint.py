@@ -21,6 +21,7 @@ import torch
 from pilotnet.atomic import write_atomically
 from pilotnet.errors import CheckpointError
 from pilotnet.model import PilotNet, PilotNetConfig
+from pilotnet.options import UNTRAINED, UNTRAINED_SEED
 from pilotnet.preprocess import COLOR_SPACE, INPUT_HEIGHT, INPUT_WIDTH, Roi
 
 FORMAT = "pilotnet-checkpoint"
@@ -112,10 +113,6 @@ def load_model(path: str | os.PathLike | None = None) -> PilotNet:
     ckpt.model.roi = ckpt.roi  # type: ignore[attr-defined]
     ckpt.model.provenance = ckpt.provenance  # type: ignore[attr-defined]
     return ckpt.model
-
-
-UNTRAINED = "untrained"  # the --model value for a seeded random PilotNet (try the tools, no model)
-UNTRAINED_SEED = 0
 
 
 def untrained_model(seed: int = UNTRAINED_SEED) -> PilotNet:

@@ -35,11 +35,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pilotnet.options import DEFAULT_METHOD, METHODS
 from pilotnet.visualbackprop import conv_relu_layers, normalize_per_image, visual_backprop
 
-METHODS = ("visualbackprop", "gradient", "gradcam", "integrated_gradients")
 SIGNS = ("abs", "positive", "negative")
-DEFAULT_METHOD = "visualbackprop"
 IG_STEPS = 32  # midpoint-rule steps; sum(attr) matches f(x) - f(b) to about 1-2% on PilotNet
 IG_CHUNK = 256  # interpolated images per forward/backward pass, bounds memory for big batches
 

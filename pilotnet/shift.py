@@ -49,6 +49,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from pilotnet.options import AXES, DEFAULT_CLASS1_SHARE, DEFAULT_DILATION_PX, FILLS
 from pilotnet.preprocess import (
     INPUT_HEIGHT,
     INPUT_WIDTH,
@@ -60,12 +61,8 @@ from pilotnet.preprocess import (
 )
 from pilotnet.saliency import DEFAULT_METHOD, compute_saliency
 
-FILLS = ("inpaint", "original", "black")
-AXES = ("x", "y")
 CURVES = ("class1", "class2", "whole")
 DEFAULT_SHIFTS = range(-40, 41, 4)
-DEFAULT_CLASS1_SHARE = 0.25  # share of the ROI that the default threshold makes Class 1
-DEFAULT_DILATION_PX = 30  # the paper's dilation, in camera-frame pixels
 INPAINT_RADIUS = 3  # Telea neighbourhood in pixels: enough for slivers a few pixels wide
 
 

@@ -7,8 +7,8 @@ import pytest
 import torch
 from app_helpers import write_drive
 
+from pilotnet.checkpoint import resolve_model
 from pilotnet.cli import build_parser, main
-from pilotnet.commands.serve import resolve_model
 from pilotnet.errors import CheckpointError
 
 

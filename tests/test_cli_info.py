@@ -79,3 +79,14 @@ def test_import_images_then_info_and_no_overwrite(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "already exists" in err and str(out) in err and len(err.strip().splitlines()) == 1
     assert main(["import", "images", str(folder), "-o", str(out), "--overwrite"]) == 0
+
+
+def test_the_command_line_is_built_without_loading_torch():
+    """`pilotnet --help` and `pilotnet info` start in well under a second: building the parser of
+    every subcommand imports no torch (it took about 2 s of start-up before)."""
+    code = (
+        "import sys; from pilotnet.cli import build_parser; build_parser(); "
+        "print('torch' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

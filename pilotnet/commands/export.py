@@ -12,8 +12,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pilotnet.commands.serve import UNTRAINED, resolve_model
 from pilotnet.errors import PilotNetError
+from pilotnet.options import UNTRAINED
 
 KINDS = ("monitor", "figures", "video", "analysed")
 
@@ -81,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
         raise PilotNetError(
             f"--method must be one of {', '.join(saliency_methods())}, not {args.method!r}"
         )
+    from pilotnet.checkpoint import resolve_model  # torch: only once the command runs
+
     model, _label = resolve_model(args.model)
     log = Path(args.recording)
     out = Path(args.out) if args.out else None

@@ -8,11 +8,16 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pilotnet.checkpoint import UNTRAINED, UNTRAINED_SEED, resolve_model
 from pilotnet.errors import PilotNetError
-from pilotnet.preprocess import Roi
-from pilotnet.saliency import METHODS
-from pilotnet.shift import AXES, DEFAULT_CLASS1_SHARE, DEFAULT_DILATION_PX, FILLS
+from pilotnet.options import (
+    AXES,
+    DEFAULT_CLASS1_SHARE,
+    DEFAULT_DILATION_PX,
+    FILLS,
+    METHODS,
+    UNTRAINED,
+    UNTRAINED_SEED,
+)
 
 
 def register(subparsers) -> None:
@@ -81,6 +86,9 @@ def read_image(path: Path) -> np.ndarray:
 def run(args: argparse.Namespace) -> int:
     frame = read_image(args.image)
     h, w = frame.shape[:2]
+    from pilotnet.checkpoint import resolve_model  # torch: only once the command runs
+    from pilotnet.preprocess import Roi
+
     model, _label = resolve_model(args.model)
     roi = None
     if args.roi is not None:

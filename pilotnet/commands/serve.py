@@ -6,16 +6,9 @@ import argparse
 import time
 from pathlib import Path
 
-from pilotnet.checkpoint import UNTRAINED, UNTRAINED_SEED, resolve_model, untrained_model
+from pilotnet.options import UNTRAINED
 
-__all__ = [
-    "BUNDLED_RECORDINGS",
-    "UNTRAINED",
-    "UNTRAINED_SEED",
-    "resolve_model",
-    "serve",
-    "untrained_model",
-]
+__all__ = ["BUNDLED_RECORDINGS", "serve"]
 
 BUNDLED_RECORDINGS = Path(__file__).resolve().parents[2] / "recordings"
 
@@ -60,6 +53,8 @@ def serve(
     port: int = 8080,
 ) -> int:
     """Run the explorer until interrupted; the lead's `pilotnet demo` calls this too."""
+    from pilotnet.checkpoint import resolve_model  # torch: only once the command runs
+
     m, label = resolve_model(model)
     from app.server import Explorer  # viser is imported by the app only, never by pilotnet/
 
