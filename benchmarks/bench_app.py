@@ -219,10 +219,12 @@ def slider_id(page, label: str) -> str:
     return page.locator("label", has_text=label).first.get_attribute("for")
 
 
-def measure(browser, url: str, moves: int, seconds: float, play) -> dict:
+def measure(browser, url: str, moves: int, seconds: float, play, after_latency=None) -> dict:
     page = open_page(browser, url)
     sid = slider_id(page, "Frame")
     lat = np.array(page.evaluate(LATENCY_JS, [sid, moves, 120, "ArrowRight"]), float)
+    if after_latency is not None:
+        after_latency()
     play(True)
     time.sleep(0.5)
     fps = page.evaluate(COUNT_JS, int(seconds * 1000))
@@ -283,9 +285,17 @@ def main() -> int:
 
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-            ours = measure(browser, explorer.url, args.moves, args.seconds, explorer_play)
-            time.sleep(0.5)
-            server_stats = list(explorer.recent_stats)
+            server_stats: list[dict] = []
+
+            def keep_latency_stats() -> None:
+                # The slider moves only: the playback that follows pushes frames of its own.
+                time.sleep(0.3)
+                for s in list(explorer.sessions.values()):
+                    server_stats.append({k: list(v) for k, v in s.stats.items()})
+
+            ours = measure(
+                browser, explorer.url, args.moves, args.seconds, explorer_play, keep_latency_stats
+            )
             explorer.stop()
             mon_shape = (836, 960)
             base = Baseline(mon_shape)
@@ -326,7 +336,7 @@ def main() -> int:
         comp = np.array(server_stats[0]["monitor_ms"][1:], float)
         if push.size:
             print(
-                f"explorer server side, first tab: input -> monitor pushed p50 "
+                f"explorer server side, slider moves: input -> monitor pushed p50 "
                 f"{np.percentile(push, 50):.1f} ms, p95 {np.percentile(push, 95):.1f} ms; "
                 f"compute p50 {np.percentile(comp, 50):.1f} ms, p95 {np.percentile(comp, 95):.1f} ms"
             )
