@@ -1,7 +1,8 @@
 """What the explorer computes for one camera frame: prediction, saliency mask, VisualBackProp levels.
 
-One `Analyzer` per browser tab owns its own copy of the model: VisualBackProp registers forward
-hooks on the model's ReLUs, so two tabs sharing one module would see each other's feature maps.
+One `Analyzer` per browser tab owns its own copy of the model, so no tab ever waits on another's
+module (VisualBackProp itself is safe to share: PilotNet hands over its maps without hooks, and
+hooks on other chains keep only the calling thread's maps).
 """
 
 from __future__ import annotations
