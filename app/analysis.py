@@ -14,19 +14,9 @@ from functools import cached_property
 import numpy as np
 import torch
 
+from pilotnet.options import DEFAULT_METHOD
 from pilotnet.preprocess import Roi, crop_resize, mask_to_frame, roi_to_network_input
 from pilotnet.visualbackprop import VisualBackPropResult, visual_backprop
-
-DEFAULT_METHOD = "visualbackprop"
-
-
-def saliency_methods() -> tuple[str, ...]:
-    """The selectable saliency methods, VisualBackProp first."""
-    try:
-        from pilotnet.saliency import METHODS
-    except ImportError:  # the comparison methods land in pilotnet/saliency.py
-        return (DEFAULT_METHOD,)
-    return tuple(METHODS)
 
 
 @dataclass

@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from pilotnet.atomic import write_atomically
 from pilotnet.errors import PilotNetError, RecordingError
 from pilotnet.preprocess import Roi
 
@@ -100,12 +100,4 @@ def write_sidecar_roi(log: Path, roi: Roi) -> Path:
     """Save the user's ROI next to the log (temporary file, then rename)."""
     side = sidecar_path(log)
     blob = {"format": "pilotnet-roi", "version": 1, "log": log.name, "roi": roi.to_dict()}
-    fd, tmp = tempfile.mkstemp(prefix=f".{side.name}.", suffix=".tmp", dir=side.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(blob, f, indent=2)
-        os.replace(tmp, side)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return side
+    return write_atomically(side, lambda tmp: tmp.write_text(json.dumps(blob, indent=2)))

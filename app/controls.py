@@ -7,7 +7,7 @@ from __future__ import annotations
 import viser
 
 from app import assets, monitor
-from app.analysis import saliency_methods
+from pilotnet.options import DEFAULT_METHOD, METHODS
 from pilotnet.shift import DEFAULT_CLASS1_SHARE
 
 FIGURE_LABELS = {
@@ -49,8 +49,7 @@ class Controls:
             self.gui_play = gui.add_checkbox("Play", initial_value=False)
             self.gui_fps = gui.add_slider("Frame rate", min=1, max=30, step=1, initial_value=10)
         with gui.add_folder("Saliency"):
-            methods = saliency_methods()
-            self.gui_method = gui.add_dropdown("Method", methods, initial_value=methods[0])
+            self.gui_method = gui.add_dropdown("Method", METHODS, initial_value=DEFAULT_METHOD)
         with gui.add_folder("Shift test"):
             self.gui_c1 = gui.add_slider("Class 1 shift", min=-40, max=40, step=1, initial_value=0)
             self.gui_c2 = gui.add_slider("Class 2 shift", min=-40, max=40, step=1, initial_value=0)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import io
 import os
-import tempfile
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -23,6 +22,7 @@ from app.analysis import DEFAULT_METHOD, Analyzer, FrameAnalysis
 from app.catalog import read_sidecar_roi
 from app.geometry import GroundCamera
 from app.monitor import FrameInfo
+from pilotnet.atomic import write_atomically
 from pilotnet.errors import PilotNetError
 from pilotnet.preprocess import Roi
 
@@ -68,28 +68,11 @@ def _check_target(path: Path, overwrite: bool) -> None:
         raise PilotNetError(f"{path}: folder {path.parent} does not exist")
 
 
-def _temp_next_to(path: Path) -> Path:
-    # Keep the real suffix last: OpenCV picks the container from it.
-    fd, tmp = tempfile.mkstemp(
-        prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent
-    )
-    os.close(fd)
-    return Path(tmp)
-
-
 def write_atomic(path: Path, data: bytes, overwrite: bool = False) -> Path:
     """Write bytes to `path` through a temporary file in the same folder."""
     path = Path(path)
     _check_target(path.resolve(), overwrite)
-    tmp = _temp_next_to(path.resolve())
-    try:
-        tmp.write_bytes(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
+    return write_atomically(path.resolve(), lambda tmp: tmp.write_bytes(data))
 
 
 def recording_roi(rec, path: Path, model: torch.nn.Module) -> Roi:
@@ -140,31 +123,29 @@ def export_video(
         roi = recording_roi(rec, Path(recording), model)
         analyzer = Analyzer(model)
         rate = fps or rec.fps or 10.0
-        tmp = _temp_next_to(out)
-        writer = None
-        try:
-            size = None
-            for k, i in enumerate(frames):
-                img = monitor_frame(rec, i, analyzer, roi, method, Path(recording).name)
-                if writer is None:
-                    size = (img.shape[1], img.shape[0])
-                    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), rate, size)
-                    if not writer.isOpened():
-                        raise PilotNetError(f"{out}: OpenCV cannot write MP4 video here")
-                if (img.shape[1], img.shape[0]) != size:
-                    img = cv2.resize(img, size)  # a placeholder may differ in height
-                writer.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-                if progress:
-                    progress(k + 1, len(frames))
-            writer.release()
-            writer = None
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, out)
-        except BaseException:
-            if writer is not None:
-                writer.release()
-            tmp.unlink(missing_ok=True)
-            raise
+
+        def write(tmp: Path) -> None:
+            writer, size = None, None
+            try:
+                for k, i in enumerate(frames):
+                    img = monitor_frame(rec, i, analyzer, roi, method, Path(recording).name)
+                    if writer is None:
+                        size = (img.shape[1], img.shape[0])
+                        fourcc = cv2.VideoWriter_fourcc(*"mp4v")
+                        writer = cv2.VideoWriter(str(tmp), fourcc, rate, size)
+                        if not writer.isOpened():
+                            raise PilotNetError(f"{out}: OpenCV cannot write MP4 video here")
+                    if (img.shape[1], img.shape[0]) != size:
+                        img = cv2.resize(img, size)  # a placeholder may differ in height
+                    writer.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+                    if progress:
+                        progress(k + 1, len(frames))
+            finally:
+                if writer is not None:
+                    writer.release()
+
+        # The temporary keeps the real suffix last: OpenCV picks the container from it.
+        write_atomically(out, write, suffix=f".tmp{out.suffix}")
     return out
 
 

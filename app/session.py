@@ -374,29 +374,20 @@ class ClientSession(Controls):
             bar.value = 100.0 * done / max(1, total)
 
         try:
+            naming, export = (
+                (video_name, export_video) if kind == "video" else (analysed_name, export_analysed)
+            )
+            name = naming(info.name, lo, hi, method)
             with tempfile.TemporaryDirectory(prefix="pilotnet-export-") as tmp:
-                if kind == "video":
-                    name = video_name(info.name, lo, hi, method)
-                    path = export_video(
-                        info.path,
-                        Path(tmp) / name,
-                        self.curves.model,
-                        lo,
-                        hi,
-                        method,
-                        progress=progress,
-                    )
-                else:
-                    name = analysed_name(info.name, lo, hi, method)
-                    path = export_analysed(
-                        info.path,
-                        Path(tmp) / name,
-                        self.curves.model,
-                        lo,
-                        hi,
-                        method,
-                        progress=progress,
-                    )
+                path = export(
+                    info.path,
+                    Path(tmp) / name,
+                    self.curves.model,
+                    lo,
+                    hi,
+                    method,
+                    progress=progress,
+                )
                 data = path.read_bytes()
             self.client.send_file_download(name, data, save_immediately=True)
             self.client.add_notification(

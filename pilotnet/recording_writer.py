@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
@@ -33,6 +32,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
+from pilotnet.atomic import temporary_beside
 from pilotnet.errors import RecordingError
 from pilotnet.preprocess import Roi
 from pilotnet.vehicle import CameraCalibration, Vehicle
@@ -163,11 +163,8 @@ class RecordingWriter:
         self._calibration_written = False
         self._closed = False
 
-        fd, tmp = tempfile.mkstemp(
-            prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent
-        )
-        self._tmp = Path(tmp)
-        self._file = os.fdopen(fd, "wb")
+        self._tmp = temporary_beside(self.path)
+        self._file = open(self._tmp, "wb")
         # Statistics and chunk, message and metadata indexes are what the reader's random access
         # relies on; CRCs let it tell a damaged chunk from a damaged frame.
         self._mcap = Writer(
@@ -387,10 +384,6 @@ class RecordingWriter:
             self._file.flush()
             os.fsync(self._file.fileno())
             self._file.close()
-            # mkstemp makes the file private (0600); a finished log gets the usual permissions.
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(self._tmp, 0o666 & ~umask)
             if self.overwrite:
                 os.replace(self._tmp, self.path)
             else:

@@ -17,6 +17,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from pilotnet.atomic import write_atomically
 from pilotnet.checkpoint import SHIPPED_MODEL, load_checkpoint, save_checkpoint
 from pilotnet.dataset import SampleSet, concat, curve_weights
 from pilotnet.train import TrainConfig, train
@@ -76,18 +77,14 @@ def _jobs(r: ShipRecipe) -> list[tuple]:
     size = (r.road_m, r.render_width, r.render_height)
     train = [(TRAIN_SCENARIOS[k % len(TRAIN_SCENARIOS)], k) for k in range(r.train_worlds)]
     train += [("mixed-random", r.train_worlds + j) for j in range(r.extra_mixed_worlds)]
-    jobs = [(name, seed, r.frames_per_world, r.shifted_views, *size) for name, seed in train]
-    jobs += [
-        (
-            TRAIN_SCENARIOS[k % len(TRAIN_SCENARIOS)],
-            VAL_SEED_OFFSET + k,
-            r.val_frames_per_world,
-            r.shifted_views,
-            *size,
-        )
+    val = [
+        (TRAIN_SCENARIOS[k % len(TRAIN_SCENARIOS)], VAL_SEED_OFFSET + k)
         for k in range(r.val_worlds)
     ]
-    return jobs
+    jobs = [(name, seed, r.frames_per_world, r.shifted_views, *size) for name, seed in train]
+    return jobs + [
+        (name, seed, r.val_frames_per_world, r.shifted_views, *size) for name, seed in val
+    ]
 
 
 def _cache_name(job: tuple) -> str:
@@ -124,10 +121,7 @@ def generate(
     def keep(i: int, res: SampleSet) -> None:
         results[i] = res
         if cache_dir is not None:
-            f = cache_dir / _cache_name(jobs[i])
-            tmp = f.with_name(f".{f.name}.tmp")
-            torch.save(res, tmp)
-            os.replace(tmp, f)
+            write_atomically(cache_dir / _cache_name(jobs[i]), lambda tmp: torch.save(res, tmp))
         bar.update(1)
 
     if workers > 1 and len(todo) > 1:

@@ -35,40 +35,21 @@ def test_serve_help_offers_the_untrained_model(capsys):
 def test_export_monitor_writes_a_png_and_refuses_to_overwrite(tmp_path, capsys):
     log = write_drive(tmp_path / "d.mcap", 3)
     out = tmp_path / "m.png"
-    assert (
-        main(
-            [
-                "export",
-                "monitor",
-                str(log),
-                "--frame",
-                "1",
-                "--model",
-                "untrained",
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    argv = [
+        "export",
+        "monitor",
+        str(log),
+        "--frame",
+        "1",
+        "--model",
+        "untrained",
+        "--out",
+        str(out),
+    ]
+    assert main(argv) == 0
     img = cv2.imread(str(out))
     assert img is not None and img.shape[1] == 960
-    assert (
-        main(
-            [
-                "export",
-                "monitor",
-                str(log),
-                "--frame",
-                "1",
-                "--model",
-                "untrained",
-                "--out",
-                str(out),
-            ]
-        )
-        == 1
-    )
+    assert main(argv) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "m.png: already exists" in err[0]
 

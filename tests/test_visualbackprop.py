@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import pytest
 import torch
 from torch import nn
@@ -276,29 +278,34 @@ def test_replacing_a_layer_after_a_first_call_is_picked_up():
 
 def test_threads_sharing_one_model_get_their_own_maps():
     """Concurrent calls on one model (explorer tabs) each get exactly their own images' masks."""
-    import threading
-
     model = trained_looking_pilotnet(5)
-    inputs = [torch.rand(2, 3, 66, 200) * 255 for _ in range(4)]
+    assert_threads_get_their_own_masks(
+        model, [torch.rand(2, 3, 66, 200) * 255 for _ in range(4)], 5
+    )
+
+
+def assert_threads_get_their_own_masks(model: nn.Module, inputs: list, calls: int) -> None:
+    """One thread per input, each calling visual_backprop `calls` times on the shared model; every
+    mask equals that input's mask computed alone."""
     expected = [visual_backprop(model, x).mask for x in inputs]
-    got: dict[int, list[torch.Tensor]] = {i: [] for i in range(4)}
+    got: dict[int, list[torch.Tensor]] = {i: [] for i in range(len(inputs))}
     errors: list[BaseException] = []
 
     def work(i: int) -> None:
         try:
-            for _ in range(5):
+            for _ in range(calls):
                 got[i].append(visual_backprop(model, inputs[i]).mask)
         except BaseException as e:  # surfaced below: a thread's exception is otherwise lost
             errors.append(e)
 
-    threads = [threading.Thread(target=work, args=(i,)) for i in range(4)]
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(len(inputs))]
     for t in threads:
         t.start()
     for t in threads:
         t.join()
     assert errors == []
-    for i in range(4):
-        for mask in got[i]:
+    for i, masks in got.items():
+        for mask in masks:
             torch.testing.assert_close(mask, expected[i])
 
 
@@ -339,31 +346,9 @@ def test_a_replaced_pilotnet_conv_is_picked_up():
 
 def test_threads_sharing_one_hooked_chain_get_their_own_maps():
     """The hook path (any Conv2d + ReLU chain) keeps each thread's maps apart too."""
-    import threading
-
     torch.manual_seed(8)
     model = nn.Sequential(nn.Conv2d(3, 4, 3, 2), nn.ReLU(), nn.Conv2d(4, 4, 3, 1), nn.ReLU())
     for m in model:
         if isinstance(m, nn.Conv2d):
             nn.init.constant_(m.bias, 0.1)
-    inputs = [torch.rand(2, 3, 21, 25) for _ in range(4)]
-    expected = [visual_backprop(model, x).mask for x in inputs]
-    errors: list[BaseException] = []
-    got: dict[int, list[torch.Tensor]] = {i: [] for i in range(4)}
-
-    def work(i: int) -> None:
-        try:
-            for _ in range(20):
-                got[i].append(visual_backprop(model, inputs[i]).mask)
-        except BaseException as e:  # surfaced below: a thread's exception is otherwise lost
-            errors.append(e)
-
-    threads = [threading.Thread(target=work, args=(i,)) for i in range(4)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert errors == []
-    for i in range(4):
-        for mask in got[i]:
-            torch.testing.assert_close(mask, expected[i])
+    assert_threads_get_their_own_masks(model, [torch.rand(2, 3, 21, 25) for _ in range(4)], 20)

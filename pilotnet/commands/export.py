@@ -13,7 +13,7 @@ import argparse
 from pathlib import Path
 
 from pilotnet.errors import PilotNetError
-from pilotnet.options import UNTRAINED
+from pilotnet.options import METHODS, UNTRAINED
 
 KINDS = ("monitor", "figures", "video", "analysed")
 
@@ -74,13 +74,11 @@ def _progress(desc: str):
 
 def run(args: argparse.Namespace) -> int:
     from app import export
-    from app.analysis import Analyzer, saliency_methods
+    from app.analysis import Analyzer
     from pilotnet.recordings import open_recording
 
-    if args.method not in saliency_methods():
-        raise PilotNetError(
-            f"--method must be one of {', '.join(saliency_methods())}, not {args.method!r}"
-        )
+    if args.method not in METHODS:
+        raise PilotNetError(f"--method must be one of {', '.join(METHODS)}, not {args.method!r}")
     from pilotnet.checkpoint import resolve_model  # torch: only once the command runs
 
     model, _label = resolve_model(args.model)
