@@ -46,6 +46,7 @@ class ShipRecipe:
     mirror: bool = True  # flipped views with negated labels: a left curve teaches a right one
     photometric: float = 0.2  # brightness / contrast / colour jitter
     curve_max_ratio: float = 4.0
+    activation_l1: float = 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -170,6 +171,7 @@ def rebuild_shipped(
         lr=r.lr,
         mirror=r.mirror,
         photometric=r.photometric,
+        activation_l1=r.activation_l1,
         seed=seed,
         eval_every=max(1, r.steps // 20),
     )

@@ -45,6 +45,8 @@ class TrainConfig:
     lr_final_fraction: float = 0.05
     warmup_steps: int = 100  # linear warm-up: the first batches' huge gradients do not wreck Adam
     weight_decay: float = 0.0
+    # Weight of the activation penalty (see `activation_penalty`): 0 trains on the fit loss alone.
+    activation_l1: float = 0.0
     mirror: bool = False  # random horizontal flips with the label negated (doubles the data)
     photometric: float = 0.0  # brightness/contrast/colour jitter strength (0.2: Y gain +-20%)
     seed: int = 0
@@ -197,6 +199,20 @@ def plot_losses(path: Path, history: list[dict]) -> None:
         plt.close(fig)
 
 
+def activation_penalty(maps: list[torch.Tensor], weight: float) -> torch.Tensor:
+    """`weight` x the sum over conv layers of the mean activation after ReLU (an L1 penalty).
+
+    Why: VisualBackProp multiplies the channel-averaged maps of all five layers, so whatever a
+    layer fires on, useful or not, shows in the mask. Without the penalty the shipped model's
+    lower layers fired on the lawn texture beside the road and VisualBackProp put 3x its area share
+    there (shift test Class 1 / Class 2 about 0.7 / 0.3). The penalty leaves the network only the
+    activations that pay for themselves in the fit; with weight 0.02 the same data gave masks on
+    lane markings and road edges and a shift test of about 0.87 / 0.14 (pilotnet/weights/README.md).
+    Each layer's mean counts the same, whatever its size.
+    """
+    return weight * sum(a.mean() for a in maps)  # maps: (B, 24, 31, 98) ... (B, 64, 1, 18)
+
+
 def train(
     train_set: SampleSet,
     val_set: SampleSet,
@@ -262,9 +278,15 @@ def train(
                 group["lr"] = lr_at(step, cfg)
             idx = batch_indices(weights, cfg.batch_size, cfg.seed, step)
             x, y = make_batch(train_set, idx, cfg.mirror, cfg.seed, step, cfg.photometric)
-            loss = loss_fn(model(x), y * cfg.label_scale)  # (B, 1) in training units
+            if cfg.activation_l1 > 0:
+                pred, maps = model.forward_with_features(x)
+                loss = loss_fn(pred, y * cfg.label_scale)  # (B, 1) in training units
+                total = loss + activation_penalty(maps, cfg.activation_l1)
+            else:
+                loss = loss_fn(model(x), y * cfg.label_scale)  # (B, 1) in training units
+                total = loss
             opt.zero_grad(set_to_none=True)
-            loss.backward()
+            total.backward()
             opt.step()
             step += 1
             running += float(loss.detach()) / cfg.label_scale**2

@@ -178,3 +178,28 @@ def test_photometric_jitter_changes_light_not_labels():
     # Y: contrast about 128 by at most 20% plus an offset of at most 8 levels.
     bound = 0.2 * (x0[:, 0] - 128).abs() + 8.0 + 1e-3
     assert torch.all((x1[:, 0] - x0[:, 0]).abs() <= bound)
+
+
+def test_activation_penalty_by_hand():
+    """The penalty is the weight times the sum of each layer's mean activation."""
+    from pilotnet.train import activation_penalty
+
+    maps = [torch.full((2, 3, 4, 5), 2.0), torch.tensor([[[[0.0, 4.0]]]])]  # means 2 and 2
+    assert float(activation_penalty(maps, 0.5)) == pytest.approx(0.5 * (2.0 + 2.0))
+
+
+def test_activation_penalty_makes_feature_maps_sparser_and_still_learns(tmp_path):
+    """Same data and seed: with the penalty the conv layers fire less and the rule is still learnt."""
+    tr, va = bar_samples(96, 0), bar_samples(48, 1, group=1)
+    kw = dict(steps=60, batch_size=16, eval_every=60, warmup_steps=5, lr=1e-3)
+    plain = train(tr, va, tmp_path / "plain", small_cfg(**kw), progress=False)
+    sparse = train(tr, va, tmp_path / "l1", small_cfg(activation_l1=0.01, **kw), progress=False)
+
+    def mean_activation(model) -> float:
+        with torch.no_grad():
+            _, maps = model.eval().forward_with_features(va.inputs.float())
+        return float(sum(a.mean() for a in maps))
+
+    assert mean_activation(sparse.model) < 0.5 * mean_activation(plain.model)
+    baseline = float(((va.labels - tr.labels.mean()) ** 2).mean())
+    assert sparse.final["val_loss"] < 0.3 * baseline

@@ -31,6 +31,14 @@ def register(subparsers) -> None:
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (cosine-decayed)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--mirror", action="store_true", help="also train on mirrored frames")
+    p.add_argument(
+        "--activation-l1",
+        type=float,
+        default=0.0,
+        metavar="W",
+        help="penalise the mean conv activation with weight W (the shipped model: 0.02); "
+        "sparser feature maps make VisualBackProp's masks follow what steers",
+    )
     p.add_argument("--val", type=Path, nargs="*", default=None, help="validation recordings")
     p.add_argument("--val-fraction", type=float, default=0.2, help="recordings held out")
     p.add_argument(
@@ -111,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
         lr=args.lr,
         seed=args.seed,
         mirror=args.mirror,
+        activation_l1=args.activation_l1,
     )
     train_set, val_set, roi, prov = load_training_data(args)
     out = args.out or Path("runs/train")
