@@ -46,7 +46,11 @@ class ShipRecipe:
     mirror: bool = True  # flipped views with negated labels: a left curve teaches a right one
     photometric: float = 0.2  # brightness / contrast / colour jitter
     curve_max_ratio: float = 4.0
-    activation_l1: float = 0.0
+    # L1 penalty on the conv activations (`pilotnet.train.activation_penalty`), chosen on the
+    # validation drives (seeds 500-502 and 505, 60 frames): VisualBackProp's shift test went from
+    # 0.73 / 0.27 without it to 0.87, 0.91, 0.90 / 0.14, 0.09, 0.10 with 0.02, 0.05, 0.1, and 0.1
+    # had the lowest validation error. The shipped rebuild with it: 0.92 / 0.07.
+    activation_l1: float = 0.1
 
     def to_dict(self) -> dict:
         return asdict(self)
