@@ -47,10 +47,11 @@ class ShipRecipe:
     photometric: float = 0.2  # brightness / contrast / colour jitter
     curve_max_ratio: float = 4.0
     # L1 penalty on the conv activations (`pilotnet.train.activation_penalty`), chosen on the
-    # validation drives (seeds 500-502 and 505, 60 frames): VisualBackProp's shift test went from
-    # 0.73 / 0.27 without it to 0.87, 0.91, 0.90 / 0.14, 0.09, 0.10 with 0.02, 0.05, 0.1, and 0.1
-    # had the lowest validation error. The shipped rebuild with it: 0.92 / 0.07.
-    activation_l1: float = 0.1
+    # validation drives (seeds 500-502 and 505, 60 frames) among 0, 0.02, 0.05, 0.1 and 0.2. 0.1
+    # met every saliency target in one run and missed the sky one when retrained; 0.2 met them all
+    # with room (VisualBackProp shift test 0.88 / 0.10, against 0.73 / 0.27 without a penalty).
+    # The table: pilotnet/weights/README.md.
+    activation_l1: float = 0.2
 
     def to_dict(self) -> dict:
         return asdict(self)

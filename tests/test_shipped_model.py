@@ -3,7 +3,8 @@
 A guard on the artifact, not on code: retraining with a recipe that drives worse or whose masks
 drift off the road structure fails here. The bounds are the issue's targets or close to them; the
 shipped model's values are in the comments, and the model trained without the activation penalty
-(shift 0.69 / 0.29, lane markings 1.7, road edges 1.7 on the same frames) fails two of the three.
+(shift 0.69 / 0.29, lane markings 1.7, road edges 1.7, sky 0.21 on the same frames) fails two
+of the three.
 The full evaluation is in pilotnet/weights/.
 """
 
@@ -49,12 +50,14 @@ def test_visualbackprop_passes_the_papers_shift_test(model, drives):
     """Shifting VisualBackProp's Class 1 moves the steering like the whole image; Class 2 barely."""
     frames, _ = spread_frames(drives, 12)
     s = shift_summary(model, frames, method="visualbackprop")
-    assert s.class1_rel > 0.75 and s.class2_rel < 0.3, s  # shipped: 0.96 / 0.03
+    assert s.class1_rel > 0.75 and s.class2_rel < 0.3, s  # shipped: 0.82 / 0.18
 
 
 def test_visualbackprop_mass_lies_on_lane_markings_and_road_edges(model, drives):
-    """Mass share over area share: at least 2 on lane markings and road edges, below 1 on road."""
+    """Mass share over area share: at least 2 on lane markings and road edges, below 1 on the road
+    surface, below 0.2 on the sky (the issue's targets)."""
     frames, labels = spread_frames(drives, 16)
     score = saliency_vs_labels(model, frames, labels, CLASS_NAMES, methods=["visualbackprop"])
     r = score["visualbackprop"].ratio
-    assert r["lane_marking"] > 2 and r["road_edge"] > 2 and r["road"] < 1, r  # 5.6, 2.2, 0.27
+    assert r["lane_marking"] > 2 and r["road_edge"] > 2 and r["road"] < 1, r  # 10.3, 4.3, 0.33
+    assert r["sky"] < 0.2, r  # 0.05

@@ -36,7 +36,7 @@ def register(subparsers) -> None:
         type=float,
         default=0.0,
         metavar="W",
-        help="penalise the mean conv activation with weight W (the shipped model: 0.1); "
+        help="penalise the mean conv activation with weight W (the shipped model: 0.2); "
         "sparser feature maps make VisualBackProp's masks follow what steers",
     )
     p.add_argument("--val", type=Path, nargs="*", default=None, help="validation recordings")
