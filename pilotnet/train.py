@@ -68,6 +68,7 @@ class TrainResult:
     steps_done: int = 0
     resumed_from: int = 0  # step the run resumed at (0: started fresh)
     seconds: float = 0.0
+    silent_layers: list[int] = field(default_factory=list)  # see `silent_layers`
 
     @property
     def final(self) -> dict:
@@ -128,6 +129,27 @@ def predict(model: nn.Module, inputs: torch.Tensor, batch_size: int = 256) -> to
     ]
     model.train(was_training)
     return torch.cat(out) if out else torch.zeros(0)
+
+
+@torch.no_grad()
+def silent_layers(model: PilotNet, inputs: torch.Tensor, batch_size: int = 256) -> list[int]:
+    """Conv layers (1 = lowest) whose ReLU output is 0 everywhere on every input.
+
+    A silent layer makes the output constant: what too strong an activation penalty does. It is
+    data-dependent: the weight that suits the road world (0.2) silenced three of the five layers
+    on the Udacity log.
+    """
+    was_training = model.training
+    model.eval()
+    fired: torch.Tensor | None = None
+    for i in range(0, len(inputs), batch_size):
+        _, peaks = model.forward_with_features(
+            inputs[i : i + batch_size].float(), keep=lambda a: a.amax()
+        )
+        now = torch.stack(peaks) > 0  # (5,) did the layer fire anywhere in this batch
+        fired = now if fired is None else fired | now
+    model.train(was_training)
+    return [] if fired is None else [k + 1 for k, f in enumerate(fired.tolist()) if not f]
 
 
 def fold_output_scale(model: PilotNet, factor: float) -> PilotNet:
@@ -321,7 +343,10 @@ def train(
     if step >= cfg.steps:
         save(out / "model.pt", False)
     seconds = elapsed_before + time.monotonic() - t0
-    return TrainResult(exported(model, scale), out, history, step, resumed_from, seconds)
+    final = exported(model, scale)
+    check = val_set.inputs if len(val_set) else train_set.inputs[: cfg.batch_size * 4]
+    silent = silent_layers(final, check)
+    return TrainResult(final, out, history, step, resumed_from, seconds, silent)
 
 
 def _restore(path: Path, model: PilotNet, opt: torch.optim.Optimizer, cfg: TrainConfig):

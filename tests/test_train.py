@@ -203,3 +203,29 @@ def test_activation_penalty_makes_feature_maps_sparser_and_still_learns(tmp_path
     assert mean_activation(sparse.model) < 0.5 * mean_activation(plain.model)
     baseline = float(((va.labels - tr.labels.mean()) ** 2).mean())
     assert sparse.final["val_loss"] < 0.3 * baseline
+
+
+def test_silent_layers_finds_a_layer_that_never_fires():
+    """An untrained PilotNet fires in every layer; zero weights and a negative bias silence one."""
+    from pilotnet.model import PilotNet
+    from pilotnet.train import silent_layers
+
+    torch.manual_seed(0)
+    m = PilotNet()
+    x = bar_samples(8, 0).inputs
+    assert silent_layers(m, x) == []
+    conv3 = [layer for layer in m.features if isinstance(layer, torch.nn.Conv2d)][2]
+    with torch.no_grad():
+        conv3.weight.zero_()
+        conv3.bias.fill_(-1.0)
+    found = silent_layers(m, x, batch_size=3)
+    assert 3 in found and 1 not in found and 2 not in found
+
+
+def test_too_strong_a_penalty_is_reported_as_silent_layers(tmp_path):
+    """A penalty that kills the feature maps shows in the result; a plain run has none."""
+    tr, va = bar_samples(48, 0), bar_samples(16, 1, group=1)
+    kw = dict(steps=150, batch_size=16, eval_every=150, warmup_steps=5, lr=1e-3)
+    assert train(tr, va, tmp_path / "a", small_cfg(**kw), progress=False).silent_layers == []
+    dead = train(tr, va, tmp_path / "b", small_cfg(activation_l1=5.0, **kw), progress=False)
+    assert dead.silent_layers, "a weight of 5 should silence the conv stack"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -37,7 +38,8 @@ def register(subparsers) -> None:
         default=0.0,
         metavar="W",
         help="penalise the mean conv activation with weight W (the shipped model: 0.2); "
-        "sparser feature maps make VisualBackProp's masks follow what steers",
+        "sparser feature maps make VisualBackProp's masks follow what steers. The right weight "
+        "depends on the data: too strong silences layers (a warning says so)",
     )
     p.add_argument("--val", type=Path, nargs="*", default=None, help="validation recordings")
     p.add_argument("--val-fraction", type=float, default=0.2, help="recordings held out")
@@ -144,6 +146,13 @@ def run(args: argparse.Namespace) -> int:
         f"{f.get('val_mae', math.nan):.5f} 1/m, RMSE {f.get('val_rmse', math.nan):.5f} 1/m; "
         f"model {out / 'model.pt'}"
     )
+    if res.silent_layers:
+        print(
+            f"warning: {out / 'model.pt'}: conv layer(s) {res.silent_layers} never fire on the "
+            "validation frames, so the model's output is constant; lower --activation-l1 "
+            f"(was {cfg.activation_l1:g})",
+            file=sys.stderr,
+        )
     return 0
 
 
