@@ -226,11 +226,12 @@ def activation_penalty(maps: list[torch.Tensor], weight: float) -> torch.Tensor:
 
     Why: VisualBackProp multiplies the channel-averaged maps of all five layers, so whatever a
     layer fires on, useful or not, shows in the mask. Without the penalty the shipped model's
-    lower layers fired on the lawn texture beside the road and VisualBackProp put 3x its area share
-    there (shift test Class 1 / Class 2 about 0.7 / 0.3). The penalty leaves the network only the
-    activations that pay for themselves in the fit; with weight 0.2 the same data gave masks on
-    lane markings and road edges and a shift test of about 0.9 / 0.1 (`ShipRecipe`). Each layer's
-    mean counts the same, whatever its size.
+    lower layers fired on the lawn texture beside the road and VisualBackProp put 3.9x its area
+    share there (shift test Class 1 / Class 2 about 0.7 / 0.3). The penalty leaves the network
+    only the activations that pay for themselves in the fit; with weight 0.2 the same data gave
+    masks on lane markings and road edges and a shift test of about 0.9 / 0.1 (`ShipRecipe`).
+    Each layer's mean counts the same, whatever its size. Too strong a weight silences layers
+    (`silent_layers`).
     """
     return weight * sum(a.mean() for a in maps)  # maps: (B, 24, 31, 98) ... (B, 64, 1, 18)
 
