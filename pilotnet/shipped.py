@@ -1,10 +1,11 @@
 """Rebuild the shipped model from nothing: render road-world drives, train, write the weights.
 
 `pilotnet train --ship` runs `rebuild_shipped`: training worlds use seeds 0..N-1 (every scenario
-in turn, then extra mixed-random worlds), validation worlds seeds 500.., and everything evaluated afterwards seeds >= 1000, so the
-evaluation roads are never seen in training. Samples are rendered at 640x360 like the recordings
-and passed through JPEG as the recordings store them. Data generation uses `workers` processes; training is the ordinary loop of
-`pilotnet.train`, resumable from OUT/checkpoint.pt.
+in turn, then extra mixed-random worlds), validation worlds seeds 500.., and everything evaluated
+afterwards seeds >= 1000, so the evaluation roads are never seen in training. Samples are
+rendered at 640x360 like the recordings and passed through JPEG as the recordings store them.
+Data generation uses `workers` processes; training is the ordinary loop of `pilotnet.train`,
+resumable from OUT/checkpoint.pt.
 """
 
 from __future__ import annotations

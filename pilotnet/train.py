@@ -303,13 +303,12 @@ def train(
             x, y = make_batch(train_set, idx, cfg.mirror, cfg.seed, step, cfg.photometric)
             if cfg.activation_l1 > 0:
                 pred, maps = model.forward_with_features(x)
-                loss = loss_fn(pred, y * cfg.label_scale)  # (B, 1) in training units
-                total = loss + activation_penalty(maps, cfg.activation_l1)
+                penalty = activation_penalty(maps, cfg.activation_l1)
             else:
-                loss = loss_fn(model(x), y * cfg.label_scale)  # (B, 1) in training units
-                total = loss
+                pred, penalty = model(x), 0.0
+            loss = loss_fn(pred, y * cfg.label_scale)  # (B, 1) in training units
             opt.zero_grad(set_to_none=True)
-            total.backward()
+            (loss + penalty).backward()
             opt.step()
             step += 1
             running += float(loss.detach()) / cfg.label_scale**2

@@ -70,7 +70,6 @@ def _list(args: argparse.Namespace) -> int:
 
 
 def _frame(args: argparse.Namespace) -> int:
-
     import cv2
 
     from pilotnet.sim.labels import colorize
