@@ -8,6 +8,7 @@ GUI shows beyond viser's widgets travels inside the messages: CSS in a <style> e
 from __future__ import annotations
 
 import base64
+import html
 import mimetypes
 from functools import lru_cache
 from pathlib import Path
@@ -35,6 +36,16 @@ def data_url(name: str) -> str:
 def style_html() -> str:
     """The stylesheet as an HTML snippet for `gui.add_html`."""
     return f"<style>{read_text('style.css')}</style>"
+
+
+def script_html(name: str) -> str:
+    """A script in static/ as an HTML snippet for `gui.add_html`.
+
+    viser inserts the snippet as innerHTML, where a <script> element never runs; the error handler
+    of an image that cannot load does, once, when the snippet is first shown.
+    """
+    code = html.escape(read_text(name), quote=True)
+    return f'<img src="data:," alt="" style="display:none" onerror="{code}"/>'
 
 
 def help_html() -> str:

@@ -30,6 +30,7 @@ class Controls:
         gui = self.client.gui
         cat = self.explorer.catalog
         gui.add_html(assets.style_html())
+        gui.add_html(assets.script_html("slider_keys.js"))
         gui.add_html(
             f'<img src="{assets.logo_url()}" alt="PilotNet explorer" style="height:28px"/>'
         )

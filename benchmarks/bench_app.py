@@ -48,8 +48,13 @@ ARGS = [
 ]
 VIEWPORT = {"width": 1600, "height": 1000}
 
-# In-page instrumentation: time of every new GUI image (a new blob: URL on an <img>).
+# In-page instrumentation: time of every new GUI image (a new blob: URL on an <img>), and a key
+# press as a browser makes it: keydown, then keyup (a keydown alone is a key held down, which
+# viser reads as a camera move for as long as it lasts).
 OBSERVE_JS = """() => {
+  window.__press = (el, key) => {
+    for (const type of ['keydown', 'keyup']) el.dispatchEvent(new KeyboardEvent(type, {key: key, code: key, bubbles: true}));
+  };
   window.__img = {times: [], seen: new Set()};
   const note = (el) => {
     if (el && el.tagName === 'IMG' && el.src.startsWith('blob:') && !window.__img.seen.has(el.src)) {
@@ -72,7 +77,7 @@ LATENCY_JS = """async ([id, n, gapMs, key]) => {
   for (let i = 0; i < n; i++) {
     const before = window.__img.times.length;
     const t0 = performance.now();
-    thumb.dispatchEvent(new KeyboardEvent('keydown', {key: key, code: key, bubbles: true}));
+    window.__press(thumb, key);
     const t1 = await new Promise((resolve) => {
       const poll = () => {
         if (window.__img.times.length > before) resolve(window.__img.times[before]);
@@ -97,7 +102,7 @@ SCRUB_JS = """async ([id, ms, everyMs]) => {
     const v = Number(thumb.getAttribute('aria-valuenow')), max = Number(thumb.getAttribute('aria-valuemax'));
     if (v >= max) right = false; if (v <= 0) right = true;
     const key = right ? 'ArrowRight' : 'ArrowLeft';
-    thumb.dispatchEvent(new KeyboardEvent('keydown', {key: key, code: key, bubbles: true}));
+    window.__press(thumb, key);
     await new Promise((r) => setTimeout(r, everyMs));
   }
   return (window.__img.times.length - before) / ((performance.now() - t0) / 1000);
@@ -150,9 +155,14 @@ def frame_cost_ms(log: Path, model, n: int = 30) -> dict[str, float]:
 
 
 class Baseline:
-    """A bare viser app: a "Frame" slider whose callback pushes one of two precomputed images."""
+    """A bare viser app: a "Frame" slider whose callback pushes one of ten precomputed images.
 
-    def __init__(self, size: tuple[int, int]):
+    With `slider_keys` it carries the explorer's guard (static/slider_keys.js) that keeps a slider's
+    arrow keys from turning the 3D view, so both apps run the same client and the ratio measures
+    what the explorer adds; without it, it is viser exactly as shipped.
+    """
+
+    def __init__(self, size: tuple[int, int], slider_keys: bool = True):
         import viser
 
         self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
@@ -164,13 +174,19 @@ class Baseline:
         import cv2
 
         big = cv2.resize(base, (w, h), interpolation=cv2.INTER_CUBIC)
-        self.images = [big, np.ascontiguousarray(big[:, ::-1])]
+        # Distinct images, so that no two slider values a throttled step apart look the same.
+        self.images = [np.ascontiguousarray(np.roll(big, 7 * k, axis=1)) for k in range(10)]
+        self.slider_keys = slider_keys
         self.server.on_client_connect(self._connect)
         self.playing: dict[int, threading.Event] = {}
         self.play_boxes: list = []
 
     def _connect(self, client) -> None:
+        from app import assets
+
         gui = client.gui
+        if self.slider_keys:
+            gui.add_html(assets.script_html("slider_keys.js"))
         slider = gui.add_slider("Frame", min=0, max=200, step=1, initial_value=0)
         play = gui.add_checkbox("Play", initial_value=False)
         self.play_boxes.append(play)
@@ -179,14 +195,14 @@ class Baseline:
 
         @slider.on_update
         def _(_e) -> None:
-            img.image = self.images[int(slider.value) % 2]
+            img.image = self.images[int(slider.value) % len(self.images)]
 
         def loop() -> None:
             i = 0
             while not stop.is_set():
                 if play.value:
                     i += 1
-                    img.image = self.images[i % 2]
+                    img.image = self.images[i % len(self.images)]
                 time.sleep(1 / 30)
 
         threading.Thread(target=loop, daemon=True).start()
@@ -263,6 +279,11 @@ def main() -> int:
         help="checkpoint or 'untrained' (default: the shipped model, else untrained)",
     )
     ap.add_argument("--frames", type=int, default=150, help="frames in the generated 960x540 log")
+    ap.add_argument(
+        "--bare-viser",
+        action="store_true",
+        help="also measure the baseline without the slider-key guard (viser exactly as shipped)",
+    )
     args = ap.parse_args()
 
     from app_helpers import write_drive
@@ -306,12 +327,22 @@ def main() -> int:
 
             theirs = measure(browser, base.url, args.moves, args.seconds, base_play)
             base.stop()
+            bare = None
+            if args.bare_viser:
+                base = Baseline(mon_shape, slider_keys=False)
+                bare = measure(browser, base.url, args.moves, args.seconds, base_play)
+                base.stop()
             browser.close()
 
-    def row(name, a, b, unit, fmt="{:.1f}"):
+    def row(name, key, unit, k=None):
+        a, b = (m[key] if k is None else m[key][k] for m in (ours, theirs))
         ratio = a / b if b else float("nan")
+        extra = ""
+        if bare is not None:
+            c = bare[key] if k is None else bare[key][k]
+            extra = f" {c:>10.1f} {unit:<5} |"
         print(
-            f"| {name:<34} | {fmt.format(a):>10} {unit:<5} | {fmt.format(b):>10} {unit:<5} | {ratio:>6.2f} |"
+            f"| {name:<34} | {a:>10.1f} {unit:<5} | {b:>10.1f} {unit:<5} | {ratio:>6.2f} |{extra}"
         )
 
     load = os.getloadavg()[0]
@@ -324,13 +355,18 @@ def main() -> int:
         + ", ".join(f"{k} {v:.1f}" for k, v in cost.items())
         + f" -> at most {1000 / cost['total']:.0f} frames/s on one free core"
     )
-    print("| measurement                        |   explorer       |   bare viser     | ratio  |")
-    print("|------------------------------------|------------------|------------------|--------|")
-    row("Frame slider -> new image, p50", ours["p50"], theirs["p50"], "ms")
-    row("Frame slider -> new image, p95", ours["p95"], theirs["p95"], "ms")
-    row("playback at 30 fps, images/s", ours["fps"], theirs["fps"], "1/s")
+    head = "| measurement                        |   explorer       |   bare viser     | ratio  |"
+    rule = "|------------------------------------|------------------|------------------|--------|"
+    if bare is not None:
+        head += " viser, no guard  |"
+        rule += "------------------|"
+    print(head)
+    print(rule)
+    row("Frame slider -> new image, p50", "p50", "ms")
+    row("Frame slider -> new image, p95", "p95", "ms")
+    row("playback at 30 fps, images/s", "fps", "1/s")
     for k in range(4):
-        row(f"4 tabs scrubbing: tab {k + 1}, images/s", ours["tabs"][k], theirs["tabs"][k], "1/s")
+        row(f"4 tabs scrubbing: tab {k + 1}, images/s", "tabs", "1/s", k)
     if server_stats:
         push = np.array(server_stats[0]["input_to_push_ms"][1:], float)
         comp = np.array(server_stats[0]["monitor_ms"][1:], float)

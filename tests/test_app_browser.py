@@ -143,6 +143,30 @@ def test_moving_frame_changes_the_image(browser, explorer):
     page.context.close()
 
 
+def test_arrow_keys_on_the_frame_slider_step_frames_and_leave_the_3d_view_alone(browser, explorer):
+    """Holding ArrowRight on "Frame" steps the frame; the 3D camera stays where it was.
+
+    viser reads arrow keys on the page as camera moves; the control press on the page itself shows
+    that it still does, so the camera would have turned had the slider's keys reached it.
+    """
+    page, session = open_tab(browser, explorer)
+    camera = session.client.camera
+    wait_for(lambda: camera.update_timestamp > 0, what="the browser's camera")
+    wxyz = camera.wxyz.copy()
+    sid = page.locator("label", has_text="Frame").first.get_attribute("for")
+    handle = page.locator(f'[id="{sid}"] [role=slider]')
+    handle.focus()
+    handle.press("ArrowRight", delay=400)  # held for 0.4 s: 20 degrees of turn if it leaked
+    wait_for(lambda: session.rendered.state.frame == 1, what="frame 1 rendered")
+    time.sleep(0.5)  # the camera is sent every 20 ms; give a leaked turn time to arrive
+    assert np.abs(camera.wxyz - wxyz).max() < 1e-6, "the slider's arrow key turned the 3D view"
+    page.evaluate("() => document.activeElement.blur()")  # the key now goes to the page
+    page.keyboard.press("ArrowRight", delay=400)
+    wait_for(lambda: np.abs(camera.wxyz - wxyz).max() > 1e-3, what="the control press to turn it")
+    assert session.snapshot().frame == 1, "the key on the 3D view does not step frames"
+    page.context.close()
+
+
 def test_class1_shift_changes_the_test_image_and_the_steering_readout(browser, explorer):
     """Moving "Class 1 shift" re-renders the shifted test image and changes its steering output."""
     page, session = open_tab(browser, explorer)
