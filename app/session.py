@@ -47,10 +47,14 @@ from pilotnet.preprocess import Roi
 if TYPE_CHECKING:
     from app.server import Explorer
 
-# During playback the 3D view and the time text follow at these rates: each 3D update costs the
-# server ~20 ms and the browser a software-WebGL redraw of the whole viewport.
+# During playback the 3D view follows at this rate: each 3D update costs the server ~20 ms and the
+# browser a software-WebGL redraw of the whole viewport.
 SCENE_PLAYBACK_HZ = 1.0
-TEXT_PLAYBACK_HZ = 4.0
+# The time text beside "Frame" follows at most this often while frames change quickly (playback,
+# scrubbing); the readout strip inside the monitor image is always current. Each markdown update
+# costs the browser a re-render and layout of the panel: four tabs scrubbing showed 3.7 images/s
+# each with the text on every frame and 5.6 without it.
+TEXT_HZ = 4.0
 # Quiet time after a new frame before the secondary panels (layers, shift test, 3D view) are
 # computed and pushed. Each pushed image costs the browser tens of milliseconds, so panels drawn
 # between the steps of someone stepping through frames (about 3 steps a second) delay the next
@@ -126,6 +130,8 @@ class ClientSession(Controls):
         self._scene_key: tuple | None = None
         self._scene_time = 0.0
         self._text_time = 0.0
+        self._text_pending: str | None = None  # held back by TEXT_HZ; the panel worker shows it
+        self._text_lock = threading.Lock()
         self.curves = CurveWorker(explorer.model, self._dirty.set)
         self._quiet = False  # set while the worker moves a slider itself (playback)
         self._render_started = 0.0
@@ -552,19 +558,14 @@ class ClientSession(Controls):
             img = monitor.compose_monitor(a, camera, finfo)
             if self._closed.is_set():
                 return  # the tab went away while we computed
-            now = time.monotonic()
-            # While playing, the readout strip in the image carries frame and time; the text
-            # beside the slider follows at TEXT_PLAYBACK_HZ (each re-render costs the browser).
-            text = not s.playing or now - self._text_time >= 1.0 / TEXT_PLAYBACK_HZ
-            with self.client.atomic():
+            text = f"t = {t_s:.2f} s of {info.duration_s:.2f} s, frame {s.frame + 1} of {len(rec)}"
+            with self._text_lock, self.client.atomic():
                 self.gui_monitor.image = img
-                if text:
-                    self.gui_time.content = (
-                        f"t = {t_s:.2f} s of {info.duration_s:.2f} s, "
-                        f"frame {s.frame + 1} of {len(rec)}"
-                    )
-            if text:
-                self._text_time = now
+                now = time.monotonic()
+                if now - self._text_time >= 1.0 / TEXT_HZ:
+                    self.gui_time.content, self._text_time, self._text_pending = text, now, None
+                else:
+                    self._text_pending = text
             self._monitor_key = key
             done = time.monotonic()
             self.stats["monitor_ms"].append(1000 * (done - t_begin))
@@ -609,6 +610,7 @@ class ClientSession(Controls):
             s, key, a, camera, driver = job
             if self._closed.is_set():
                 return
+            self._flush_time_text()
             try:
                 if key != self._scene_key:
                     self._update_scene(key, a, camera, driver)
@@ -625,6 +627,14 @@ class ClientSession(Controls):
                 traceback.print_exc()
                 self.rendered.error = f"{type(e).__name__}: {e}"
             last_key = key
+
+    def _flush_time_text(self) -> None:
+        """Show the time text that TEXT_HZ held back (under the lock: the monitor's worker may be
+        writing a newer one)."""
+        with self._text_lock:
+            if self._text_pending is not None:
+                self.gui_time.content, self._text_pending = self._text_pending, None
+                self._text_time = time.monotonic()
 
     def _update_scene(self, key: tuple, a: FrameAnalysis, camera: GroundCamera, driver) -> None:
         self.scene.update(camera, a.frame, a.mask_frame, a.prediction, driver)

@@ -143,6 +143,28 @@ def test_moving_frame_changes_the_image(browser, explorer):
     page.context.close()
 
 
+def test_the_time_text_catches_up_after_quick_steps(browser, explorer):
+    """Steps faster than the text's rate still end with the text naming the frame shown."""
+    page, session = open_tab(browser, explorer)
+    sid = page.locator("label", has_text="Frame").first.get_attribute("for")
+    # Five key presses 30 ms apart, in the page: quicker than Playwright's own round trips.
+    page.evaluate(
+        """async (id) => {
+          const thumb = document.querySelector(`[id="${id}"] [role=slider]`);
+          for (let i = 0; i < 5; i++) {
+            for (const type of ['keydown', 'keyup'])
+              thumb.dispatchEvent(new KeyboardEvent(type, {key: 'ArrowRight', code: 'ArrowRight', bubbles: true}));
+            await new Promise((r) => setTimeout(r, 30));
+          }
+        }""",
+        sid,
+    )
+    wait_for(lambda: session.rendered.state.frame == 5, what="frame 5 rendered")
+    wait_for(lambda: "frame 6 of 12" in session.gui_time.content, what="the text for frame 5")
+    page.get_by_text("frame 6 of 12").wait_for()
+    page.context.close()
+
+
 def test_arrow_keys_on_the_frame_slider_step_frames_and_leave_the_3d_view_alone(browser, explorer):
     """Holding ArrowRight on "Frame" steps the frame; the 3D camera stays where it was.
 
