@@ -115,10 +115,11 @@ class ClientSession(Controls):
         )
         self._recordings: dict[int, object] = {}  # catalog index -> open Recording
         self._cameras: dict[tuple, GroundCamera] = {}
-        # Playback reads the next frame ahead with its own model copy (hooks are per forward).
+        # The next frame is prepared ahead with its own model copy (hooks are per forward).
         self._prefetcher = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="prefetch")
         self._prefetch_analyzer = Analyzer(explorer.model)
         self._prefetch: tuple | None = None
+        self._direction = 1  # of the last step through frames: the prefetch guesses the next
         self._failed: dict[int, str] = {}
         self._analysis_key: tuple | None = None
         self._analysis: FrameAnalysis | None = None
@@ -472,23 +473,45 @@ class ClientSession(Controls):
         return rec
 
     def _prefetch_next(self, rec, s: ViewState, roi: Roi) -> None:
-        """During playback, read and analyse the next frame on the side while this one is drawn
-        (JPEG decoding and the model release the GIL, so the two overlap on two cores)."""
-        nxt = s.frame + 1 if s.frame + 1 < len(rec) else 0
+        """Prepare the frame most likely asked for next on the side, while this one is on screen:
+        the next one of playback, or the next step of someone stepping through frames (in the
+        direction of their last step). Reading and the model release the GIL, so the two overlap
+        on two cores, and a step costs only the push of a ready image."""
+        n = len(rec)
+        nxt = (s.frame + 1) % n if s.playing else s.frame + self._direction
+        if not 0 <= nxt < n:
+            return
         key = (s.recording, nxt, s.method, roi)
         if self._prefetch is None or self._prefetch[0] != key:
+            if self._prefetch is not None:
+                self._prefetch[1].cancel()  # a wrong guess not yet started: drop it
             job = self._prefetcher.submit(
-                _read_and_analyse, self._prefetch_analyzer, rec, nxt, roi, s.method
+                self._prepare, self._prefetch_analyzer, rec, s.recording, nxt, roi, s.method
             )
             self._prefetch = (key, job)
 
     def _take_prefetched(self, key: tuple):
-        """The prefetched (frame, analysis) for `key`, or None; raises what reading raised."""
+        """The prepared view for `key` (waiting for it if it is on its way), or None; raises what
+        preparing it raised."""
         if self._prefetch is None or self._prefetch[0] != key:
             return None
         job = self._prefetch[1]
         self._prefetch = None
+        if job.cancel():  # still queued behind an older guess: quicker to compute it here
+            return None
         return job.result()
+
+    def _prepare(self, analyzer: Analyzer, rec, idx: int, i: int, roi: Roi, method: str):
+        """(frame, analysis, monitor image, time text) of frame `i` of catalog entry `idx`."""
+        info = self.explorer.catalog[idx]
+        frame, a = _read_and_analyse(analyzer, rec, i, roi, method)
+        h, w = a.frame.shape[:2]
+        camera = self._camera_for(idx, rec, w, h)
+        t_s = (frame.timestamp_ns - _first_ns(rec)) / 1e9
+        finfo = FrameInfo(info.name, i, len(rec), t_s, frame.steering, camera.assumed)
+        img = monitor.compose_monitor(a, camera, finfo)
+        text = f"t = {t_s:.2f} s of {info.duration_s:.2f} s, frame {i + 1} of {len(rec)}"
+        return frame, a, img, text
 
     def _camera_for(self, idx: int, rec, w: int, h: int) -> GroundCamera:
         key = (idx, w, h)
@@ -517,6 +540,7 @@ class ClientSession(Controls):
         if self._closed.is_set():
             return
         img = monitor.placeholder(reason)
+        self._monitor_key = None  # so that the frame shown before comes back when asked for
         self.gui_monitor.image = img
         self.rendered.monitor = img
         self.rendered.error = reason
@@ -537,28 +561,17 @@ class ClientSession(Controls):
             return
         roi = self._roi_for(info, s)
         key = (s.recording, s.frame, s.method, roi)
-        if key != self._analysis_key:
+        if key != self._monitor_key:
             try:
-                frame, analysis = self._take_prefetched(key) or _read_and_analyse(
-                    self.analyzer, rec, s.frame, roi, s.method
+                ready = self._take_prefetched(key) or self._prepare(
+                    self.analyzer, rec, s.recording, s.frame, roi, s.method
                 )
             except PilotNetError as e:  # a corrupt frame: placeholder with the reason, keep serving
                 self._show_placeholder(f"frame {s.frame}: {e}")
                 return
-            self._frame, self._analysis, self._analysis_key = frame, analysis, key
-        if s.playing:
-            self._prefetch_next(rec, s, roi)
-        a, frame = self._analysis, self._frame
-        assert a is not None
-        h, w = a.frame.shape[:2]
-        camera = self._camera_for(s.recording, rec, w, h)
-        if key != self._monitor_key:
-            t_s = (frame.timestamp_ns - _first_ns(rec)) / 1e9
-            finfo = FrameInfo(info.name, s.frame, len(rec), t_s, frame.steering, camera.assumed)
-            img = monitor.compose_monitor(a, camera, finfo)
+            frame, a, img, text = ready
             if self._closed.is_set():
                 return  # the tab went away while we computed
-            text = f"t = {t_s:.2f} s of {info.duration_s:.2f} s, frame {s.frame + 1} of {len(rec)}"
             with self._text_lock, self.client.atomic():
                 self.gui_monitor.image = img
                 now = time.monotonic()
@@ -566,12 +579,20 @@ class ClientSession(Controls):
                     self.gui_time.content, self._text_time, self._text_pending = text, now, None
                 else:
                     self._text_pending = text
+            if self._analysis_key is not None and self._analysis_key[0] == s.recording:
+                moved = s.frame - self._analysis_key[1]
+                self._direction = 1 if moved > 0 else -1 if moved < 0 else self._direction
+            self._frame, self._analysis, self._analysis_key = frame, a, key
             self._monitor_key = key
             done = time.monotonic()
             self.stats["monitor_ms"].append(1000 * (done - t_begin))
             self.stats["input_to_push_ms"].append(1000 * (done - self._render_started))
             r = self.rendered  # updated in place: the panel worker writes other fields
             r.monitor, r.prediction, r.analysis, r.error = img, a.prediction, a, None
+        self._prefetch_next(rec, s, roi)
+        a, frame = self._analysis, self._frame
+        assert a is not None and frame is not None
+        camera = self._camera_for(s.recording, rec, *a.frame.shape[1::-1])
         self.rendered.state = s
         self.rendered.renders += 1
         now = time.monotonic()
