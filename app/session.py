@@ -119,7 +119,7 @@ class ClientSession(Controls):
         self._prefetcher = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="prefetch")
         self._prefetch_analyzer = Analyzer(explorer.model)
         self._prefetch: tuple | None = None
-        self._direction = 1  # of the last step through frames: the prefetch guesses the next
+        self._last_move = 0  # frames between the last two shown: the prefetch guesses the next
         self._failed: dict[int, str] = {}
         self._analysis_key: tuple | None = None
         self._analysis: FrameAnalysis | None = None
@@ -150,6 +150,7 @@ class ClientSession(Controls):
             "input_to_push_ms": collections.deque(maxlen=500),
             "monitor_ms": collections.deque(maxlen=500),
         }
+        self.prefetch_hits = self.prefetch_misses = 0  # renders that found their frame prepared
         self._build_gui()
         self._wire_callbacks()
         self._sync_roi_controls()
@@ -474,11 +475,16 @@ class ClientSession(Controls):
 
     def _prefetch_next(self, rec, s: ViewState, roi: Roi) -> None:
         """Prepare the frame most likely asked for next on the side, while this one is on screen:
-        the next one of playback, or the next step of someone stepping through frames (in the
-        direction of their last step). Reading and the model release the GIL, so the two overlap
-        on two cores, and a step costs only the push of a ready image."""
+        the next one of playback, or the next step of someone stepping through frames one at a
+        time. Reading and the model release the GIL, so the two overlap on two cores, and a step
+        costs only the push of a ready image."""
         n = len(rec)
-        nxt = (s.frame + 1) % n if s.playing else s.frame + self._direction
+        if s.playing:
+            nxt = (s.frame + 1) % n
+        elif abs(self._last_move) == 1:  # stepping; a scrub's jumps are too irregular to guess
+            nxt = s.frame + self._last_move
+        else:
+            return
         if not 0 <= nxt < n:
             return
         key = (s.recording, nxt, s.method, roi)
@@ -563,9 +569,12 @@ class ClientSession(Controls):
         key = (s.recording, s.frame, s.method, roi)
         if key != self._monitor_key:
             try:
-                ready = self._take_prefetched(key) or self._prepare(
-                    self.analyzer, rec, s.recording, s.frame, roi, s.method
-                )
+                ready = self._take_prefetched(key)
+                if ready is None:
+                    self.prefetch_misses += 1
+                    ready = self._prepare(self.analyzer, rec, s.recording, s.frame, roi, s.method)
+                else:
+                    self.prefetch_hits += 1
             except PilotNetError as e:  # a corrupt frame: placeholder with the reason, keep serving
                 self._show_placeholder(f"frame {s.frame}: {e}")
                 return
@@ -579,9 +588,9 @@ class ClientSession(Controls):
                     self.gui_time.content, self._text_time, self._text_pending = text, now, None
                 else:
                     self._text_pending = text
+            self._last_move = 0
             if self._analysis_key is not None and self._analysis_key[0] == s.recording:
-                moved = s.frame - self._analysis_key[1]
-                self._direction = 1 if moved > 0 else -1 if moved < 0 else self._direction
+                self._last_move = s.frame - self._analysis_key[1]
             self._frame, self._analysis, self._analysis_key = frame, a, key
             self._monitor_key = key
             done = time.monotonic()
@@ -597,6 +606,8 @@ class ClientSession(Controls):
         self.rendered.renders += 1
         now = time.monotonic()
         if s.playing:
+            with self._lock:
+                self._panel_job = None  # a paused frame's panels still waiting are not wanted now
             if key != self._scene_key and now - self._scene_time > 1.0 / SCENE_PLAYBACK_HZ:
                 self._update_scene(key, a, camera, frame.steering)
             return  # the other panels are for the paused view
@@ -628,6 +639,8 @@ class ClientSession(Controls):
                         return
                 with self._lock:
                     job = self._panel_job
+                if job is None:  # playback started meanwhile
+                    continue
             s, key, a, camera, driver = job
             if self._closed.is_set():
                 return

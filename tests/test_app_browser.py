@@ -222,6 +222,23 @@ def test_play_advances_the_frames_and_pause_stops_them(browser, explorer):
     page.context.close()
 
 
+def test_the_layer_panel_is_drawn_for_paused_frames_only(browser, explorer):
+    """A step followed at once by "Play" draws no panels for the stepped frame; pausing does."""
+    page, session = open_tab(browser, explorer)
+    wait_for(lambda: session._layers_key is not None, what="the first frame's layer panel")
+    first = session._layers_key
+    move_slider(page, "Frame", "ArrowRight", 1)
+    page.get_by_label("Play").check()
+    wait_for(lambda: session.snapshot().playing, what="playback on the server")
+    wait_for(lambda: session.rendered.state.frame >= 4, what="playback to reach frame 4")
+    time.sleep(0.5)  # with the panels' settle time (0.6 s) over, a stale panel would have come
+    assert session._layers_key == first, "panels were drawn while playing"
+    page.get_by_label("Play").uncheck()
+    wait_for(lambda: session._layers_key != first, what="the paused frame's layer panel")
+    assert session._layers_key[0][1] == session.rendered.state.frame
+    page.context.close()
+
+
 def test_export_figure_downloads_a_png_that_decodes(browser, explorer):
     """ "Export figure" sends the monitor as a PNG named after recording, frame and method."""
     page, session = open_tab(browser, explorer)
