@@ -119,7 +119,7 @@ class ClientSession(Controls):
         self._prefetcher = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="prefetch")
         self._prefetch_analyzer = Analyzer(explorer.model)
         self._prefetch: tuple | None = None
-        self._last_move = 0  # frames between the last two shown: the prefetch guesses the next
+        self._moves = (0, 0)  # the last two moves between frames shown: the prefetch's guide
         self._failed: dict[int, str] = {}
         self._analysis_key: tuple | None = None
         self._analysis: FrameAnalysis | None = None
@@ -476,13 +476,13 @@ class ClientSession(Controls):
     def _prefetch_next(self, rec, s: ViewState, roi: Roi) -> None:
         """Prepare the frame most likely asked for next on the side, while this one is on screen:
         the next one of playback, or the next step of someone stepping through frames one at a
-        time. Reading and the model release the GIL, so the two overlap on two cores, and a step
+        time (two equal steps in a row; a wrong guess costs a frame's work for nothing). Reading and the model release the GIL, so the two overlap on two cores, and a step
         costs only the push of a ready image."""
         n = len(rec)
         if s.playing:
             nxt = (s.frame + 1) % n
-        elif abs(self._last_move) == 1:  # stepping; a scrub's jumps are too irregular to guess
-            nxt = s.frame + self._last_move
+        elif self._moves[0] == self._moves[1] and abs(self._moves[1]) == 1:
+            nxt = s.frame + self._moves[1]  # stepping; a scrub's jumps are too irregular to guess
         else:
             return
         if not 0 <= nxt < n:
@@ -588,9 +588,10 @@ class ClientSession(Controls):
                     self.gui_time.content, self._text_time, self._text_pending = text, now, None
                 else:
                     self._text_pending = text
-            self._last_move = 0
+            move = 0
             if self._analysis_key is not None and self._analysis_key[0] == s.recording:
-                self._last_move = s.frame - self._analysis_key[1]
+                move = s.frame - self._analysis_key[1]
+            self._moves = (self._moves[1], move)
             self._frame, self._analysis, self._analysis_key = frame, a, key
             self._monitor_key = key
             done = time.monotonic()

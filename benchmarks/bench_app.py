@@ -47,6 +47,7 @@ ARGS = [
     "--no-first-run",
 ]
 VIEWPORT = {"width": 1600, "height": 1000}
+SETTLE_S = 3.0  # after a page has loaded, before it is measured
 
 # In-page instrumentation: time of every new GUI image (a new blob: URL on an <img>), and a key
 # press as a browser makes it: keydown, then keyup (a keydown alone is a key held down, which
@@ -226,7 +227,10 @@ def open_page(browser, url: str):
     page.wait_for_function(
         "() => document.querySelectorAll(\"img[src^='blob:']\").length > 0", timeout=60000
     )
-    time.sleep(1.0)  # first images and the initial scene settle
+    # The page has loaded: the explorer draws its secondary panels and shift curves for the first
+    # frame in the next seconds (0.6 s settle time, then ~1-2 s of work); measure interaction
+    # after that, as a user who looks at the page before stepping would see it. Both apps wait.
+    time.sleep(SETTLE_S)
     page.evaluate(OBSERVE_JS)
     return page
 
