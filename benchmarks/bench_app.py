@@ -1,6 +1,7 @@
 """Explorer speed in a real headless Chromium, against a bare viser app in the same run.
 
-    .venv/bin/python benchmarks/bench_app.py [--moves 40] [--seconds 6] [--model FILE|untrained]
+    .venv/bin/python benchmarks/bench_app.py [--moves 40] [--seconds 6] [--rounds 3]
+                                             [--model FILE|untrained] [--bare-viser]
 
 (`make bench` runs the project's benchmarks; this one needs Chromium at /usr/bin/chromium.)
 
@@ -8,10 +9,16 @@ Three measurements, each also on a baseline app that only pushes a precomputed i
 size as the monitor (so the browser's own cost, tens of milliseconds with software rendering,
 is in both and the ratio says what the explorer adds):
 
-1. slider latency: a "Frame" slider step (key press dispatched in the page) until the new image
-   is in the page, p50 and p95 over `--moves` steps, 960x540 frames, model and saliency included;
+1. slider latency: a "Frame" slider step (a key press, keydown and keyup, dispatched in the page)
+   until the new image is in the page, p50 and p95 over `--moves` steps, 960x540 frames, model
+   and saliency included;
 2. playback: images per second arriving in the page while playing at 30 frames/s;
 3. four tabs scrubbing at once: images per second per tab.
+
+Each page is measured 3 s after it has loaded (the explorer draws its first panels meanwhile).
+The baseline carries the explorer's slider-key guard (static/slider_keys.js), so both run the
+same client; `--bare-viser` adds a column for viser exactly as shipped, where each arrow key on a
+slider also turns the 3D view. Rounds alternate the apps; the table shows medians over rounds.
 
 Prints one table with absolute numbers and explorer/baseline ratios. Targets (issue 5): latency
 within 1.2x of the baseline at p50 and p95, playback >= 25 frames/s, four tabs >= 15 frames/s each.
@@ -271,6 +278,51 @@ def measure(browser, url: str, moves: int, seconds: float, play, after_latency=N
     }
 
 
+def measure_explorer(browser, log: Path, model, args, server_stats: list[dict]) -> dict:
+    """One round on the explorer; the server's own timings of the slider moves go to server_stats."""
+    from app import server as app_server
+
+    explorer = app_server.Explorer([log], model, port=0)
+
+    def play(on: bool) -> None:
+        for s in list(explorer.sessions.values()):
+            s.gui_fps.value = 30
+            s.gui_play.value = on
+
+    def keep_latency_stats() -> None:
+        # The slider moves only: the playback that follows pushes frames of its own.
+        time.sleep(0.3)
+        for s in list(explorer.sessions.values()):
+            server_stats.append({k: list(v) for k, v in s.stats.items()})
+
+    try:
+        return measure(browser, explorer.url, args.moves, args.seconds, play, keep_latency_stats)
+    finally:
+        explorer.stop()
+
+
+def measure_baseline(browser, size: tuple[int, int], args, slider_keys: bool) -> dict:
+    base = Baseline(size, slider_keys=slider_keys)
+
+    def play(on: bool) -> None:
+        for box in base.play_boxes:
+            box.value = on
+
+    try:
+        return measure(browser, base.url, args.moves, args.seconds, play)
+    finally:
+        base.stop()
+
+
+def median_of(rounds: list[dict]) -> dict:
+    """Each measurement's median over the rounds (per tab for the four tabs); `rounds` keeps them."""
+    out = {k: float(np.median([r[k] for r in rounds])) for k in ("p50", "p95", "fps")}
+    out["tabs"] = [float(np.median([r["tabs"][k] for r in rounds])) for k in range(4)]
+    out["lost"] = int(sum(r["lost"] for r in rounds))
+    out["rounds"] = rounds
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -284,6 +336,9 @@ def main() -> int:
     )
     ap.add_argument("--frames", type=int, default=150, help="frames in the generated 960x540 log")
     ap.add_argument(
+        "--rounds", type=int, default=3, help="rounds, alternating the apps; medians are shown"
+    )
+    ap.add_argument(
         "--bare-viser",
         action="store_true",
         help="also measure the baseline without the slider-key guard (viser exactly as shipped)",
@@ -293,50 +348,29 @@ def main() -> int:
     from app_helpers import write_drive
     from playwright.sync_api import sync_playwright
 
-    from app import server as app_server
     from pilotnet.checkpoint import SHIPPED_MODEL, resolve_model
 
     spec = args.model or (None if SHIPPED_MODEL.exists() else "untrained")
     model, label = resolve_model(spec)
+    mon_shape = (836, 960)
+    ours_r: list[dict] = []
+    theirs_r: list[dict] = []
+    bare_r: list[dict] = []
+    server_stats: list[dict] = []
     with tempfile.TemporaryDirectory() as tmp:
         log = write_drive(Path(tmp) / "bench.mcap", args.frames)
         cost = frame_cost_ms(log, model)
-        explorer = app_server.Explorer([log], model, port=0)
-
-        def explorer_play(on: bool) -> None:
-            for s in list(explorer.sessions.values()):
-                s.gui_fps.value = 30
-                s.gui_play.value = on
-
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-            server_stats: list[dict] = []
-
-            def keep_latency_stats() -> None:
-                # The slider moves only: the playback that follows pushes frames of its own.
-                time.sleep(0.3)
-                for s in list(explorer.sessions.values()):
-                    server_stats.append({k: list(v) for k, v in s.stats.items()})
-
-            ours = measure(
-                browser, explorer.url, args.moves, args.seconds, explorer_play, keep_latency_stats
-            )
-            explorer.stop()
-            mon_shape = (836, 960)
-            base = Baseline(mon_shape)
-
-            def base_play(on: bool) -> None:
-                for box in base.play_boxes:
-                    box.value = on
-
-            theirs = measure(browser, base.url, args.moves, args.seconds, base_play)
-            base.stop()
-            bare = None
-            if args.bare_viser:
-                base = Baseline(mon_shape, slider_keys=False)
-                bare = measure(browser, base.url, args.moves, args.seconds, base_play)
-                base.stop()
+            # Rounds alternate the apps, so a change in the machine's load falls on both.
+            for _ in range(args.rounds):
+                ours_r.append(measure_explorer(browser, log, model, args, server_stats))
+                theirs_r.append(measure_baseline(browser, mon_shape, args, slider_keys=True))
+                if args.bare_viser:
+                    bare_r.append(measure_baseline(browser, mon_shape, args, slider_keys=False))
             browser.close()
+    ours, theirs = median_of(ours_r), median_of(theirs_r)
+    bare = median_of(bare_r) if bare_r else None
 
     def row(name, key, unit, k=None):
         a, b = (m[key] if k is None else m[key][k] for m in (ours, theirs))
@@ -371,9 +405,18 @@ def main() -> int:
     row("playback at 30 fps, images/s", "fps", "1/s")
     for k in range(4):
         row(f"4 tabs scrubbing: tab {k + 1}, images/s", "tabs", "1/s", k)
+    per_round = []
+    for key, name in (("p50", "p50"), ("p95", "p95"), ("fps", "playback"), ("tabs", "4 tabs")):
+        pairs = zip(ours["rounds"], theirs["rounds"], strict=True)
+        ratios = [
+            np.mean(o[key]) / np.mean(t[key]) if np.mean(t[key]) else float("nan") for o, t in pairs
+        ]
+        per_round.append(f"{name} " + " ".join(f"{r:.2f}" for r in ratios))
+    print(f"(medians of {args.rounds} rounds) ratio in each round: " + "; ".join(per_round))
     if server_stats:
-        push = np.array(server_stats[0]["input_to_push_ms"][1:], float)
-        comp = np.array(server_stats[0]["monitor_ms"][1:], float)
+        # Each round's first entry is the page's first frame, drawn before any slider move.
+        push = np.concatenate([np.array(st["input_to_push_ms"][1:], float) for st in server_stats])
+        comp = np.concatenate([np.array(st["monitor_ms"][1:], float) for st in server_stats])
         if push.size:
             print(
                 f"explorer server side, slider moves: input -> monitor pushed p50 "
