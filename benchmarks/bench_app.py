@@ -206,12 +206,15 @@ class Baseline:
             img.image = self.images[int(slider.value) % len(self.images)]
 
         def loop() -> None:
-            i = 0
+            # On a schedule of 30 ticks per second, as the explorer plays (a plain sleep after
+            # each push would run slower than 30/s by the push's own time).
+            i, tick = 0, time.monotonic()
             while not stop.is_set():
                 if play.value:
                     i += 1
                     img.image = self.images[i % len(self.images)]
-                time.sleep(1 / 30)
+                tick = max(tick + 1 / 30, time.monotonic() - 0.5)
+                time.sleep(max(0.0, tick - time.monotonic()))
 
         threading.Thread(target=loop, daemon=True).start()
         self.playing[client.client_id] = stop
