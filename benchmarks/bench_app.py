@@ -18,7 +18,8 @@ is in both and the ratio says what the explorer adds):
 Each page is measured 3 s after it has loaded (the explorer draws its first panels meanwhile).
 The baseline carries the explorer's slider-key guard (static/slider_keys.js), so both run the
 same client; `--bare-viser` adds a column for viser exactly as shipped, where each arrow key on a
-slider also turns the 3D view. Rounds alternate the apps; the table shows medians over rounds.
+slider also turns the 3D view. Rounds alternate the apps; the table shows latency percentiles over
+the steps of all rounds and the median round's rates.
 
 Prints one table with absolute numbers and explorer/baseline ratios. Targets (issue 5): latency
 within 1.2x of the baseline at p50 and p95, playback >= 25 frames/s, four tabs >= 15 frames/s each.
@@ -276,6 +277,7 @@ def measure(browser, url: str, moves: int, seconds: float, play, after_latency=N
         "p50": float(np.nanpercentile(lat, 50)),
         "p95": float(np.nanpercentile(lat, 95)),
         "lost": int(np.isnan(lat).sum()),
+        "lat": lat.tolist(),
         "fps": float(fps),
         "tabs": rates,
     }
@@ -318,8 +320,11 @@ def measure_baseline(browser, size: tuple[int, int], args, slider_keys: bool) ->
 
 
 def median_of(rounds: list[dict]) -> dict:
-    """Each measurement's median over the rounds (per tab for the four tabs); `rounds` keeps them."""
-    out = {k: float(np.median([r[k] for r in rounds])) for k in ("p50", "p95", "fps")}
+    """Latency percentiles over the steps of all rounds, the rates' medians over the rounds (per tab
+    for the four tabs); `rounds` keeps each round's own."""
+    lat = np.concatenate([np.array(r["lat"], float) for r in rounds])
+    out = {k: float(np.nanpercentile(lat, q)) for k, q in (("p50", 50), ("p95", 95))}
+    out["fps"] = float(np.median([r["fps"] for r in rounds]))
     out["tabs"] = [float(np.median([r["tabs"][k] for r in rounds])) for k in range(4)]
     out["lost"] = int(sum(r["lost"] for r in rounds))
     out["rounds"] = rounds
@@ -415,7 +420,10 @@ def main() -> int:
             np.mean(o[key]) / np.mean(t[key]) if np.mean(t[key]) else float("nan") for o, t in pairs
         ]
         per_round.append(f"{name} " + " ".join(f"{r:.2f}" for r in ratios))
-    print(f"(medians of {args.rounds} rounds) ratio in each round: " + "; ".join(per_round))
+    print(
+        f"(latency over the steps of all {args.rounds} rounds, rates the median round) "
+        "ratio in each round: " + "; ".join(per_round)
+    )
     if server_stats:
         # Each round's first entry is the page's first frame, drawn before any slider move.
         push = np.concatenate([np.array(st["input_to_push_ms"][1:], float) for st in server_stats])
