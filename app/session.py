@@ -476,8 +476,12 @@ class ClientSession(Controls):
     def _prefetch_next(self, rec, s: ViewState, roi: Roi) -> None:
         """Prepare the frame most likely asked for next on the side, while this one is on screen:
         the next one of playback, or the next step of someone stepping through frames one at a
-        time (two equal steps in a row; a wrong guess costs a frame's work for nothing). Reading and the model release the GIL, so the two overlap on two cores, and a step
-        costs only the push of a ready image."""
+        time (two equal steps in a row; a wrong guess costs a frame's work for nothing).
+
+        Reading and the model release the GIL, so the two overlap on two cores, and a step costs
+        only the push of a ready image."""
+        if self._closed.is_set():
+            return  # the executor is shut down with the tab
         n = len(rec)
         if s.playing:
             nxt = (s.frame + 1) % n
@@ -645,8 +649,8 @@ class ClientSession(Controls):
             s, key, a, camera, driver = job
             if self._closed.is_set():
                 return
-            self._flush_time_text()
             try:
+                self._flush_time_text()
                 if key != self._scene_key:
                     self._update_scene(key, a, camera, driver)
                 layers_key = (key, s.layer_step)

@@ -11,7 +11,8 @@ is in both and the ratio says what the explorer adds):
 
 1. slider latency: a "Frame" slider step (a key press, keydown and keyup, dispatched in the page)
    until the new image is in the page, p50 and p95 over `--moves` steps, 960x540 frames, model
-   and saliency included;
+   and saliency included; stepping one frame at a time lets the explorer prepare the next frame
+   ahead, so the same steps are measured again with that switched off (the cost of any jump);
 2. playback: images per second arriving in the page while playing at 30 frames/s;
 3. four tabs scrubbing at once: images per second per tab.
 
@@ -19,7 +20,7 @@ Each page is measured 3 s after it has loaded (the explorer draws its first pane
 The baseline carries the explorer's slider-key guard (static/slider_keys.js), so both run the
 same client; `--bare-viser` adds a column for viser exactly as shipped, where each arrow key on a
 slider also turns the 3D view. Rounds alternate the apps; the table shows latency percentiles over
-the steps of all rounds and the median round's rates.
+the steps of all rounds and the median over rounds of each rate.
 
 Prints one table with absolute numbers and explorer/baseline ratios. Targets (issue 5): latency
 within 1.2x of the baseline at p50 and p95, playback >= 25 frames/s, four tabs >= 15 frames/s each.
@@ -274,8 +275,8 @@ def measure(browser, url: str, moves: int, seconds: float, play, after_latency=N
     for p in pages:
         p.context.close()
     return {
-        "p50": float(np.nanpercentile(lat, 50)),
-        "p95": float(np.nanpercentile(lat, 95)),
+        "p50": percentile(lat, 50),
+        "p95": percentile(lat, 95),
         "lost": int(np.isnan(lat).sum()),
         "lat": lat.tolist(),
         "fps": float(fps),
@@ -306,6 +307,31 @@ def measure_explorer(browser, log: Path, model, args, server_stats: list[dict]) 
         explorer.stop()
 
 
+def measure_unprepared(browser, log: Path, model, args) -> list[float]:
+    """Step latencies of the explorer with its prefetch switched off: every step computes its frame
+    after the key press, as a jump to a frame nobody could guess (a click on the slider's track,
+    "<<", another recording) does. The prefetch makes one-at-a-time steps cheaper than that."""
+    from app import server as app_server
+    from app.session import ClientSession
+
+    saved = ClientSession._prefetch_next
+    ClientSession._prefetch_next = lambda *_: None  # type: ignore[method-assign]
+    explorer = app_server.Explorer([log], model, port=0)
+    try:
+        page = open_page(browser, explorer.url)
+        lat = page.evaluate(LATENCY_JS, [slider_id(page, "Frame"), args.moves, 120, "ArrowRight"])
+        page.context.close()
+        return [float(x) for x in lat]
+    finally:
+        explorer.stop()
+        ClientSession._prefetch_next = saved  # type: ignore[method-assign]
+
+
+def percentile(lat: np.ndarray, q: float) -> float:
+    """A latency percentile; a step that never showed its image counts as the 5 s timeout."""
+    return float(np.percentile(np.where(np.isnan(lat), 5000.0, lat), q))
+
+
 def measure_baseline(browser, size: tuple[int, int], args, slider_keys: bool) -> dict:
     base = Baseline(size, slider_keys=slider_keys)
 
@@ -320,10 +346,10 @@ def measure_baseline(browser, size: tuple[int, int], args, slider_keys: bool) ->
 
 
 def median_of(rounds: list[dict]) -> dict:
-    """Latency percentiles over the steps of all rounds, the rates' medians over the rounds (per tab
-    for the four tabs); `rounds` keeps each round's own."""
+    """Latency percentiles over the steps of all rounds; each rate's median over the rounds (each
+    tab's on its own); `rounds` keeps each round's numbers."""
     lat = np.concatenate([np.array(r["lat"], float) for r in rounds])
-    out = {k: float(np.nanpercentile(lat, q)) for k, q in (("p50", 50), ("p95", 95))}
+    out = {k: percentile(lat, q) for k, q in (("p50", 50), ("p95", 95))}
     out["fps"] = float(np.median([r["fps"] for r in rounds]))
     out["tabs"] = [float(np.median([r["tabs"][k] for r in rounds])) for k in range(4)]
     out["lost"] = int(sum(r["lost"] for r in rounds))
@@ -365,6 +391,7 @@ def main() -> int:
     theirs_r: list[dict] = []
     bare_r: list[dict] = []
     server_stats: list[dict] = []
+    unprepared: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
         log = write_drive(Path(tmp) / "bench.mcap", args.frames)
         cost = frame_cost_ms(log, model)
@@ -373,6 +400,7 @@ def main() -> int:
             # Rounds alternate the apps, so a change in the machine's load falls on both.
             for _ in range(args.rounds):
                 ours_r.append(measure_explorer(browser, log, model, args, server_stats))
+                unprepared += measure_unprepared(browser, log, model, args)
                 theirs_r.append(measure_baseline(browser, mon_shape, args, slider_keys=True))
                 if args.bare_viser:
                     bare_r.append(measure_baseline(browser, mon_shape, args, slider_keys=False))
@@ -410,6 +438,12 @@ def main() -> int:
     print(rule)
     row("Frame slider -> new image, p50", "p50", "ms")
     row("Frame slider -> new image, p95", "p95", "ms")
+    cold = np.array(unprepared, float)
+    for q in (50, 95):
+        a, b = percentile(cold, q), theirs[f"p{q}"]
+        extra = f" {bare[f'p{q}']:>10.1f} ms    |" if bare is not None else ""
+        name = f"same, no frame prepared, p{q}"
+        print(f"| {name:<34} | {a:>10.1f} ms    | {b:>10.1f} ms    | {a / b:>6.2f} |{extra}")
     row("playback at 30 fps, images/s", "fps", "1/s")
     for k in range(4):
         row(f"4 tabs scrubbing: tab {k + 1}, images/s", "tabs", "1/s", k)
@@ -421,7 +455,7 @@ def main() -> int:
         ]
         per_round.append(f"{name} " + " ".join(f"{r:.2f}" for r in ratios))
     print(
-        f"(latency over the steps of all {args.rounds} rounds, rates the median round) "
+        f"(latency over the steps of all {args.rounds} rounds, rates the median over rounds) "
         "ratio in each round: " + "; ".join(per_round)
     )
     if server_stats:

@@ -143,8 +143,11 @@ def test_moving_frame_changes_the_image(browser, explorer):
     page.context.close()
 
 
-def test_the_time_text_catches_up_after_quick_steps(browser, explorer):
+def test_the_time_text_catches_up_after_quick_steps(browser, explorer, monkeypatch):
     """Steps faster than the text's rate still end with the text naming the frame shown."""
+    import app.session
+
+    monkeypatch.setattr(app.session, "TEXT_HZ", 0.2)  # every step within 5 s is held back
     page, session = open_tab(browser, explorer)
     sid = page.locator("label", has_text="Frame").first.get_attribute("for")
     # Five key presses 30 ms apart, in the page: quicker than Playwright's own round trips.
@@ -174,6 +177,13 @@ def test_arrow_keys_on_the_frame_slider_step_frames_and_leave_the_3d_view_alone(
     page, session = open_tab(browser, explorer)
     camera = session.client.camera
     wait_for(lambda: camera.update_timestamp > 0, what="the browser's camera")
+
+    def settled():  # the page may still send its initial pose once or twice
+        before = camera.wxyz.copy()
+        time.sleep(0.3)
+        return np.abs(camera.wxyz - before).max() < 1e-9
+
+    wait_for(settled, what="the camera to keep still")
     wxyz = camera.wxyz.copy()
     sid = page.locator("label", has_text="Frame").first.get_attribute("for")
     handle = page.locator(f'[id="{sid}"] [role=slider]')
@@ -222,8 +232,12 @@ def test_play_advances_the_frames_and_pause_stops_them(browser, explorer):
     page.context.close()
 
 
-def test_the_layer_panel_is_drawn_for_paused_frames_only(browser, explorer):
-    """A step followed at once by "Play" draws no panels for the stepped frame; pausing does."""
+def test_the_layer_panel_is_drawn_for_paused_frames_only(browser, explorer, monkeypatch):
+    """A step followed soon by "Play" draws no panels for the stepped frame; pausing does."""
+    import app.session
+
+    # The step's panels wait for 3 s of quiet (0.6 s by default): time for Play to arrive.
+    monkeypatch.setattr(app.session, "SETTLE_S", 3.0)
     page, session = open_tab(browser, explorer)
     wait_for(lambda: session._layers_key is not None, what="the first frame's layer panel")
     first = session._layers_key
@@ -231,7 +245,7 @@ def test_the_layer_panel_is_drawn_for_paused_frames_only(browser, explorer):
     page.get_by_label("Play").check()
     wait_for(lambda: session.snapshot().playing, what="playback on the server")
     wait_for(lambda: session.rendered.state.frame >= 4, what="playback to reach frame 4")
-    time.sleep(0.5)  # with the panels' settle time (0.6 s) over, a stale panel would have come
+    time.sleep(3.5)  # with the panels' settle time over, a stale panel would have come
     assert session._layers_key == first, "panels were drawn while playing"
     page.get_by_label("Play").uncheck()
     wait_for(lambda: session._layers_key != first, what="the paused frame's layer panel")
