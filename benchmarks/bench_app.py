@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/bench_app.py [--moves 40] [--seconds 6] [--rounds 3]
                                              [--model FILE|untrained] [--bare-viser]
 
-(`make bench` runs the project's benchmarks; this one needs Chromium at /usr/bin/chromium.)
+(Not part of `make bench`: it needs Chromium at /usr/bin/chromium and takes about 8 minutes
+with the defaults, 11 with `--bare-viser`.)
 
 Three measurements, each also on a baseline app that only pushes a precomputed image of the same
 size as the monitor (so the browser's own cost, tens of milliseconds with software rendering,
