@@ -512,9 +512,11 @@ class ClientSession(Controls):
         return job.result()
 
     def _prepare(self, analyzer: Analyzer, rec, idx: int, i: int, roi: Roi, method: str):
-        """(frame, analysis, monitor image, time text) of frame `i` of catalog entry `idx`."""
+        """(frame, analysis, monitor image, time text) of frame `i` of catalog entry `idx`;
+        PilotNetError for a frame that cannot be read."""
         info = self.explorer.catalog[idx]
-        frame, a = _read_and_analyse(analyzer, rec, i, roi, method)
+        frame = rec[i]
+        a = analyzer.analyse(frame.image, roi, method)
         h, w = a.frame.shape[:2]
         camera = self._camera_for(idx, rec, w, h)
         t_s = (frame.timestamp_ns - _first_ns(rec)) / 1e9
@@ -732,12 +734,6 @@ class ClientSession(Controls):
         self.rendered.shift = panel
         self.rendered.shift_steering = steering
         self._shift_key = shift_key
-
-
-def _read_and_analyse(analyzer: Analyzer, rec, i: int, roi: Roi, method: str):
-    """(Frame, FrameAnalysis) of frame i; PilotNetError for a frame that cannot be read."""
-    frame = rec[i]
-    return frame, analyzer.analyse(frame.image, roi, method)
 
 
 def _first_ns(rec) -> int:

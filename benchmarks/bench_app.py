@@ -252,10 +252,15 @@ def slider_id(page, label: str) -> str:
     return page.locator("label", has_text=label).first.get_attribute("for")
 
 
+def step_latencies(page, moves: int) -> np.ndarray:
+    """ms from each of `moves` ArrowRight presses on "Frame" to its new image (NaN: none in 5 s)."""
+    sid = slider_id(page, "Frame")
+    return np.array(page.evaluate(LATENCY_JS, [sid, moves, 120, "ArrowRight"]), float)
+
+
 def measure(browser, url: str, moves: int, seconds: float, play, after_latency=None) -> dict:
     page = open_page(browser, url)
-    sid = slider_id(page, "Frame")
-    lat = np.array(page.evaluate(LATENCY_JS, [sid, moves, 120, "ArrowRight"]), float)
+    lat = step_latencies(page, moves)
     if after_latency is not None:
         after_latency()
     play(True)
@@ -300,7 +305,9 @@ def measure_explorer(browser, log: Path, model, args, server_stats: list[dict]) 
         # The slider moves only: the playback that follows pushes frames of its own.
         time.sleep(0.3)
         for s in list(explorer.sessions.values()):
-            server_stats.append({k: list(v) for k, v in s.stats.items()})
+            stats = {k: list(v) for k, v in s.stats.items()}
+            stats["prefetch"] = [s.prefetch_hits, s.prefetch_misses]
+            server_stats.append(stats)
 
     try:
         return measure(browser, explorer.url, args.moves, args.seconds, play, keep_latency_stats)
@@ -320,9 +327,9 @@ def measure_unprepared(browser, log: Path, model, args) -> list[float]:
     explorer = app_server.Explorer([log], model, port=0)
     try:
         page = open_page(browser, explorer.url)
-        lat = page.evaluate(LATENCY_JS, [slider_id(page, "Frame"), args.moves, 120, "ArrowRight"])
+        lat = step_latencies(page, args.moves)
         page.context.close()
-        return [float(x) for x in lat]
+        return lat.tolist()
     finally:
         explorer.stop()
         ClientSession._prefetch_next = saved  # type: ignore[method-assign]
@@ -346,7 +353,7 @@ def measure_baseline(browser, size: tuple[int, int], args, slider_keys: bool) ->
         base.stop()
 
 
-def median_of(rounds: list[dict]) -> dict:
+def combine_rounds(rounds: list[dict]) -> dict:
     """Latency percentiles over the steps of all rounds; each rate's median over the rounds (each
     tab's on its own); `rounds` keeps each round's numbers."""
     lat = np.concatenate([np.array(r["lat"], float) for r in rounds])
@@ -406,16 +413,18 @@ def main() -> int:
                 if args.bare_viser:
                     bare_r.append(measure_baseline(browser, mon_shape, args, slider_keys=False))
             browser.close()
-    ours, theirs = median_of(ours_r), median_of(theirs_r)
-    bare = median_of(bare_r) if bare_r else None
+    ours, theirs = combine_rounds(ours_r), combine_rounds(theirs_r)
+    bare = combine_rounds(bare_r) if bare_r else None
 
-    def row(name, key, unit, k=None):
-        a, b = (m[key] if k is None else m[key][k] for m in (ours, theirs))
+    def cell(m: dict | None, key: str, k: int | None) -> float | None:
+        return None if m is None else m[key] if k is None else m[key][k]
+
+    def row(name: str, key: str, unit: str, k: int | None = None, a: float | None = None) -> None:
+        """One table row: explorer (`a`, else its `key`), baseline, ratio, viser as shipped."""
+        a = cell(ours, key, k) if a is None else a
+        b, c = cell(theirs, key, k), cell(bare, key, k)
         ratio = a / b if b else float("nan")
-        extra = ""
-        if bare is not None:
-            c = bare[key] if k is None else bare[key][k]
-            extra = f" {c:>10.1f} {unit:<5} |"
+        extra = "" if c is None else f" {c:>10.1f} {unit:<5} |"
         print(
             f"| {name:<34} | {a:>10.1f} {unit:<5} | {b:>10.1f} {unit:<5} | {ratio:>6.2f} |{extra}"
         )
@@ -441,10 +450,7 @@ def main() -> int:
     row("Frame slider -> new image, p95", "p95", "ms")
     cold = np.array(unprepared, float)
     for q in (50, 95):
-        a, b = percentile(cold, q), theirs[f"p{q}"]
-        extra = f" {bare[f'p{q}']:>10.1f} ms    |" if bare is not None else ""
-        name = f"same, no frame prepared, p{q}"
-        print(f"| {name:<34} | {a:>10.1f} ms    | {b:>10.1f} ms    | {a / b:>6.2f} |{extra}")
+        row(f"same, no frame prepared, p{q}", f"p{q}", "ms", a=percentile(cold, q))
     row("playback at 30 fps, images/s", "fps", "1/s")
     for k in range(4):
         row(f"4 tabs scrubbing: tab {k + 1}, images/s", "tabs", "1/s", k)
@@ -463,11 +469,13 @@ def main() -> int:
         # Each round's first entry is the page's first frame, drawn before any slider move.
         push = np.concatenate([np.array(st["input_to_push_ms"][1:], float) for st in server_stats])
         comp = np.concatenate([np.array(st["monitor_ms"][1:], float) for st in server_stats])
+        hits, misses = np.sum([st["prefetch"] for st in server_stats], axis=0)
         if push.size:
             print(
                 f"explorer server side, slider moves: input -> monitor pushed p50 "
                 f"{np.percentile(push, 50):.1f} ms, p95 {np.percentile(push, 95):.1f} ms; "
-                f"compute p50 {np.percentile(comp, 50):.1f} ms, p95 {np.percentile(comp, 95):.1f} ms"
+                f"compute p50 {np.percentile(comp, 50):.1f} ms, p95 {np.percentile(comp, 95):.1f} ms; "
+                f"frame prepared ahead for {hits} of {hits + misses} frames shown"
             )
     print(
         f"(slider steps without a new image within 5 s: explorer {ours['lost']}, baseline {theirs['lost']})"

@@ -93,10 +93,18 @@ def monitor_src(page) -> str:
     return gui_images(page).first.get_attribute("src")
 
 
+def widget_id(page, label: str) -> str:
+    """The element id of the widget whose <label> says `label`."""
+    return page.locator("label", has_text=label).first.get_attribute("for")
+
+
+def slider_handle(page, label: str):
+    return page.locator(f'[id="{widget_id(page, label)}"] [role=slider]')
+
+
 def move_slider(page, label: str, key: str, times: int) -> None:
     """Focus the slider whose <label> says `label` and press an arrow key."""
-    sid = page.locator("label", has_text=label).first.get_attribute("for")
-    handle = page.locator(f'[id="{sid}"] [role=slider]')
+    handle = slider_handle(page, label)
     handle.focus()
     for _ in range(times):
         handle.press(key)
@@ -149,7 +157,6 @@ def test_the_time_text_catches_up_after_quick_steps(browser, explorer, monkeypat
 
     monkeypatch.setattr(app.session, "TEXT_HZ", 0.2)  # every step within 5 s is held back
     page, session = open_tab(browser, explorer)
-    sid = page.locator("label", has_text="Frame").first.get_attribute("for")
     # Five key presses 30 ms apart, in the page: quicker than Playwright's own round trips.
     page.evaluate(
         """async (id) => {
@@ -160,7 +167,7 @@ def test_the_time_text_catches_up_after_quick_steps(browser, explorer, monkeypat
             await new Promise((r) => setTimeout(r, 30));
           }
         }""",
-        sid,
+        widget_id(page, "Frame"),
     )
     wait_for(lambda: session.rendered.state.frame == 5, what="frame 5 rendered")
     wait_for(lambda: "frame 6 of 12" in session.gui_time.content, what="the text for frame 5")
@@ -185,8 +192,7 @@ def test_arrow_keys_on_the_frame_slider_step_frames_and_leave_the_3d_view_alone(
 
     wait_for(settled, what="the camera to keep still")
     wxyz = camera.wxyz.copy()
-    sid = page.locator("label", has_text="Frame").first.get_attribute("for")
-    handle = page.locator(f'[id="{sid}"] [role=slider]')
+    handle = slider_handle(page, "Frame")
     handle.focus()
     handle.press("ArrowRight", delay=400)  # held for 0.4 s: 20 degrees of turn if it leaked
     wait_for(lambda: session.rendered.state.frame == 1, what="frame 1 rendered")
@@ -288,7 +294,7 @@ def test_a_broken_recording_gives_a_notification_and_the_server_keeps_answering(
     page, session = open_tab(browser, explorer)
     # Clicked in the DOM, not at screen coordinates: the software-WebGL warning toast may lie
     # over the narrow control panel.
-    sid = page.locator("label", has_text="Recording").first.get_attribute("for")
+    sid = widget_id(page, "Recording")
     page.locator(f'[id="{sid}"]').dispatch_event("click")  # opens the dropdown
     page.get_by_role("option", name="b_broken.mcap (unreadable)").dispatch_event("click")
     wait_for(lambda: session.snapshot().recording == 1, what="the broken log selected")
