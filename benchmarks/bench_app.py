@@ -126,8 +126,9 @@ COUNT_JS = """async (ms) => {
 }"""
 
 
-def frame_cost_ms(log: Path, model, n: int = 30) -> dict[str, float]:
-    """Server-side cost of one monitor frame without any browser: median ms per stage."""
+def frame_cost_ms(log: Path, model, n: int = 30) -> tuple[dict[str, float], list[np.ndarray]]:
+    """Server-side cost of one monitor frame without any browser (median ms per stage), and the
+    first ten monitor images, which the baseline pushes."""
     import cv2
     import torch
 
@@ -139,6 +140,7 @@ def frame_cost_ms(log: Path, model, n: int = 30) -> dict[str, float]:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # as the explorer runs it
     stages: dict[str, list[float]] = {"read": [], "analyse": [], "compose": [], "jpeg": []}
+    images: list[np.ndarray] = []
     analyzer = Analyzer(model)
     with open_recording(log) as rec:
         roi = rec.roi or getattr(model, "roi", None)
@@ -157,36 +159,35 @@ def frame_cost_ms(log: Path, model, n: int = 30) -> dict[str, float]:
                 ".jpg", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85]
             )
             t4 = time.perf_counter()
+            if len(images) < 10:
+                images.append(img)
             for k, dt in zip(stages, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
                 stages[k].append(1000 * dt)
     torch.set_num_threads(threads)
     out = {k: float(np.median(v)) for k, v in stages.items()}
     out["total"] = sum(out.values())
-    return out
+    return out, images
 
 
 class Baseline:
     """A bare viser app: a "Frame" slider whose callback pushes one of ten precomputed images.
+
+    The images are the explorer's own monitor images of the benchmark log, so the JPEG the server
+    encodes and the browser decodes is the same size and content; the page lays the image out
+    where the explorer shows its monitor, at the same size on screen.
 
     With `slider_keys` it carries the explorer's guard (static/slider_keys.js) that keeps a slider's
     arrow keys from turning the 3D view, so both apps run the same client and the ratio measures
     what the explorer adds; without it, it is viser exactly as shipped.
     """
 
-    def __init__(self, size: tuple[int, int], slider_keys: bool = True):
+    def __init__(self, images: list[np.ndarray], slider_keys: bool = True):
         import viser
 
         self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-        self.server.gui.configure_theme(show_share_button=False)
-        rng = np.random.default_rng(0)
-        h, w = size
-        # Smooth content so the JPEG costs what a camera image costs, not what noise costs.
-        base = (rng.random((h // 8, w // 8, 3)) * 255).astype(np.uint8)
-        import cv2
-
-        big = cv2.resize(base, (w, h), interpolation=cv2.INTER_CUBIC)
+        self.server.gui.configure_theme(show_share_button=False, control_width="large")
         # Distinct images, so that no two slider values a throttled step apart look the same.
-        self.images = [np.ascontiguousarray(np.roll(big, 7 * k, axis=1)) for k in range(10)]
+        self.images = images
         self.slider_keys = slider_keys
         self.server.on_client_connect(self._connect)
         self.playing: dict[int, threading.Event] = {}
@@ -201,7 +202,15 @@ class Baseline:
         slider = gui.add_slider("Frame", min=0, max=200, step=1, initial_value=0)
         play = gui.add_checkbox("Play", initial_value=False)
         self.play_boxes.append(play)
-        img = gui.add_image(self.images[0], format="jpeg", jpeg_quality=85)
+        # As the explorer lays out its monitor: in a panel docked left, at its natural size (in
+        # viser's floating control panel it would be scaled down to ~300 px wide: a ninth of the
+        # pixels for the browser's compositor).
+        panel = gui.add_panel()
+        with panel.add_tab("Monitor"):
+            img = gui.add_image(self.images[0], format="jpeg", jpeg_quality=85)
+        panel.dock_left()
+        panel.set_width(self.images[0].shape[1] + 40)
+        gui.main_panel.dock_right()
         stop = threading.Event()
 
         @slider.on_update
@@ -340,8 +349,8 @@ def percentile(lat: np.ndarray, q: float) -> float:
     return float(np.percentile(np.where(np.isnan(lat), 5000.0, lat), q))
 
 
-def measure_baseline(browser, size: tuple[int, int], args, slider_keys: bool) -> dict:
-    base = Baseline(size, slider_keys=slider_keys)
+def measure_baseline(browser, images: list[np.ndarray], args, slider_keys: bool) -> dict:
+    base = Baseline(images, slider_keys=slider_keys)
 
     def play(on: bool) -> None:
         for box in base.play_boxes:
@@ -394,7 +403,6 @@ def main() -> int:
 
     spec = args.model or (None if SHIPPED_MODEL.exists() else "untrained")
     model, label = resolve_model(spec)
-    mon_shape = (836, 960)
     ours_r: list[dict] = []
     theirs_r: list[dict] = []
     bare_r: list[dict] = []
@@ -402,16 +410,17 @@ def main() -> int:
     unprepared: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
         log = write_drive(Path(tmp) / "bench.mcap", args.frames)
-        cost = frame_cost_ms(log, model)
+        cost, images = frame_cost_ms(log, model)
+        mon_shape = images[0].shape[:2]
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             # Rounds alternate the apps, so a change in the machine's load falls on both.
             for _ in range(args.rounds):
                 ours_r.append(measure_explorer(browser, log, model, args, server_stats))
                 unprepared += measure_unprepared(browser, log, model, args)
-                theirs_r.append(measure_baseline(browser, mon_shape, args, slider_keys=True))
+                theirs_r.append(measure_baseline(browser, images, args, slider_keys=True))
                 if args.bare_viser:
-                    bare_r.append(measure_baseline(browser, mon_shape, args, slider_keys=False))
+                    bare_r.append(measure_baseline(browser, images, args, slider_keys=False))
             browser.close()
     ours, theirs = combine_rounds(ours_r), combine_rounds(theirs_r)
     bare = combine_rounds(bare_r) if bare_r else None
