@@ -64,12 +64,23 @@ def draw_path(
 
 
 def camera_view(
-    a: FrameAnalysis, camera: GroundCamera, driver: float | None, width: int = WIDTH
+    a: FrameAnalysis,
+    camera: GroundCamera,
+    driver: float | None,
+    width: int = WIDTH,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The camera frame at display width with the green ROI rectangle and the two paths."""
+    """The camera frame at display width with the green ROI rectangle and the two paths; drawn
+    into `out` (display-size rows of a larger image) when given."""
     h, w = a.frame.shape[:2]
     scale = width / w
-    img = draw.resize_to_width(a.frame, width).copy()
+    if out is None:
+        out = np.empty((camera_view_height(a.frame, width), width, 3), np.uint8)
+    if w == width:  # a frame at display width needs no resize, only the copy we draw on
+        np.copyto(out, a.frame)
+    else:
+        cv2.resize(a.frame, out.shape[1::-1], dst=out, interpolation=cv2.INTER_LINEAR)
+    img = out
     if driver is not None:
         draw_path(img, camera, driver, scale, draw.DRIVER)
     draw_path(img, camera, a.prediction, scale, draw.PREDICTED)
@@ -78,6 +89,11 @@ def camera_view(
         img, (x0, y0), (x1, y1), draw.ROI_GREEN, ROI_LINE_PX
     )  # no anti-aliasing: pure green
     return img
+
+
+def camera_view_height(frame: np.ndarray, width: int = WIDTH) -> int:
+    """Rows of the camera view: the frame scaled to `width` (as draw.resize_to_width)."""
+    return max(1, int(round(frame.shape[0] * width / frame.shape[1])))
 
 
 def steering_text(k: float) -> str:
@@ -127,7 +143,9 @@ def salient_row(a: FrameAnalysis, width: int = WIDTH, gap: int = 8) -> np.ndarra
     # Same height for both: rh * (200/66) + rh * (w/h) + gap = width.
     rh = int((width - gap) / (200 / 66 + w / h))
     rw = width - gap - int(round(rh * w / h))
-    roi_img = draw.overlay_mask(draw.resize(a.roi_rgb, rw, rh), draw.resize(a.mask, rw, rh))
+    # The ROI is the 66x200 network input shown 3x: overlay it at that size and scale the result
+    # (a ninth of the pixels to blend; within 5 grey levels of blending at display size).
+    roi_img = draw.resize(draw.overlay_mask(a.roi_rgb, a.mask), rw, rh)
     fw = width - gap - rw
     # Map the mask onto the frame at display size: the same result as mask_frame, 10x cheaper.
     full_img = draw.overlay_mask(draw.resize(a.frame, fw, rh), mask_to_frame(a.mask, a.roi, fw, rh))
@@ -149,12 +167,19 @@ def compose_monitor(
     """The in-car monitor (paper Fig. 5 and 6): camera with ROI and paths, readouts, salient objects."""
     method = METHOD_LABELS.get(a.method, a.method)
     rows = [
-        camera_view(a, camera, info.driver, width),
         readout_strip(a.prediction, info, width),
         label_bar(f"Salient objects ({method})", width, "ROI (network input) | mask on the frame"),
         salient_row(a, width),
     ]
-    return draw.stack_rows(rows, width)
+    # The camera view is drawn straight into the output: the frame is most of the image, and
+    # stacking a separate copy of it cost a millisecond per frame.
+    top = camera_view_height(a.frame, width)
+    out = np.empty((top + sum(r.shape[0] for r in rows), width, 3), np.uint8)
+    camera_view(a, camera, info.driver, width, out=out[:top])
+    for r in rows:
+        out[top : top + r.shape[0]] = r
+        top += r.shape[0]
+    return out
 
 
 def placeholder(reason: str, size: tuple[int, int] = (WIDTH, 540)) -> np.ndarray:

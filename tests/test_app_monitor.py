@@ -74,6 +74,40 @@ def test_overlay_equals_the_blend_formula_to_one_grey_level():
     assert np.abs(out.astype(np.float64) - ref).max() <= 1.0
 
 
+def test_salient_row_is_the_blend_formula_at_display_size(analysis):
+    """Left the ROI with its mask, right the frame with the mask mapped back, each compared with
+    the float64 blend of the display-size image and mask. The ROI is blended at network size and
+    then scaled (a ninth of the work), which may differ by a few grey levels at a mask's edges."""
+    import dataclasses
+
+    from pilotnet.preprocess import mask_to_frame
+
+    mask = np.zeros((66, 200), np.float32)
+    mask[20:40, 30:90] = 1.0  # a hard edge: the worst case for blending before scaling
+    mask[:, 120:] = np.linspace(0, 1, 80, dtype=np.float32)
+    a = dataclasses.replace(analysis, mask=mask)
+    row = monitor.salient_row(a)
+    h, w = a.frame.shape[:2]
+    rh = int((960 - 8) / (200 / 66 + w / h))
+    rw = 960 - 8 - int(round(rh * w / h))
+    fw = 960 - 8 - rw
+    assert row.shape == (rh, 960, 3)
+
+    def blend(rgb, m):
+        wgt = 0.85 * np.clip(m, 0, 1)[..., None]
+        return 0.55 * rgb * (1 - wgt) + np.array(draw.LIT, np.float64) * wgt
+
+    left = blend(draw.resize(a.roi_rgb, rw, rh), draw.resize(mask, rw, rh))
+    err = np.abs(row[:, :rw].astype(np.float64) - left)
+    assert err.max() <= 16 and err.mean() <= 0.5, (err.max(), err.mean())
+    smooth = err[:, int(np.ceil(125 / 200 * rw)) :]  # away from the block, a smooth gradient
+    assert smooth.max() <= 2, smooth.max()
+    right = blend(draw.resize(a.frame, fw, rh), mask_to_frame(mask, a.roi, fw, rh))
+    assert np.abs(row[:, rw + 8 :].astype(np.float64) - right).max() <= 1.0
+    lit = row[int(30 / 66 * rh), int(60 / 200 * rw)]
+    assert lit[1] > 180 and lit[0] < 120, "the salient block is lit green"
+
+
 def test_layers_build_up_reveals_one_intermediate_mask_per_step(analysis):
     """Step 0: no intermediate mask yet; step 5: all five and the final mask (Figure 3)."""
     a = analysis
