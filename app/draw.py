@@ -27,7 +27,9 @@ LIT = (40, 255, 120)  # salient pixels: a green-cyan, distinct from the ROI's pu
 def canvas(height: int, width: int, color: tuple[int, int, int] = BACKGROUND) -> np.ndarray:
     """A uint8 (H, W, 3) image filled with one colour."""
     out = np.empty((height, width, 3), np.uint8)
-    out[:] = color
+    # One row broadcast over the rows: assigning the colour tuple itself to (H, W, 3) is ~60x
+    # slower (0.3 ms for a 74x960 strip, several per monitor frame).
+    out[:] = np.full((width, 3), color, np.uint8)
     return out
 
 
@@ -85,8 +87,7 @@ def overlay_mask(rgb: np.ndarray, mask: np.ndarray, strength: float = 0.85) -> n
     """
     w = cv2.min(cv2.max(np.asarray(mask, np.float32), 0.0), 1.0) * strength  # (H, W)
     base = cv2.convertScaleAbs(rgb, alpha=0.55)
-    lit = np.empty_like(base)
-    lit[:] = LIT
+    lit = canvas(*base.shape[:2], LIT)
     return cv2.blendLinear(base, lit, 1.0 - w, w)
 
 
