@@ -6,9 +6,10 @@
 (Not part of `make bench`: it needs Chromium at /usr/bin/chromium and takes about 8 minutes
 with the defaults, 11 with `--bare-viser`.)
 
-Three measurements, each also on a baseline app that only pushes a precomputed image of the same
-size as the monitor (so the browser's own cost, tens of milliseconds with software rendering,
-is in both and the ratio says what the explorer adds):
+Three measurements, each also on a baseline app that only pushes precomputed images: the
+explorer's own monitor images of the benchmark log, shown where the explorer shows its monitor
+and as large (so the browser's own cost, tens of milliseconds with software rendering, is the
+same in both and the ratio says what the explorer adds):
 
 1. slider latency: a "Frame" slider step (a key press, keydown and keyup, dispatched in the page)
    until the new image is in the page, p50 and p95 over `--moves` steps, 960x540 frames, model
