@@ -79,7 +79,9 @@ def camera_view(
     if w == width:  # a frame at display width needs no resize, only the copy we draw on
         np.copyto(out, a.frame)
     else:
-        cv2.resize(a.frame, out.shape[1::-1], dst=out, interpolation=cv2.INTER_LINEAR)
+        img = cv2.resize(a.frame, out.shape[1::-1], dst=out, interpolation=cv2.INTER_LINEAR)
+        if img is not out:  # OpenCV allocated its own array after all
+            np.copyto(out, img)
     img = out
     if driver is not None:
         draw_path(img, camera, driver, scale, draw.DRIVER)
@@ -144,7 +146,8 @@ def salient_row(a: FrameAnalysis, width: int = WIDTH, gap: int = 8) -> np.ndarra
     rh = int((width - gap) / (200 / 66 + w / h))
     rw = width - gap - int(round(rh * w / h))
     # The ROI is the 66x200 network input shown 3x: overlay it at that size and scale the result
-    # (a ninth of the pixels to blend; within 5 grey levels of blending at display size).
+    # (a ninth of the pixels to blend; a few grey levels from blending at display size, up to
+    # 16 at a hard mask edge).
     roi_img = draw.resize(draw.overlay_mask(a.roi_rgb, a.mask), rw, rh)
     fw = width - gap - rw
     # Map the mask onto the frame at display size: the same result as mask_frame, 10x cheaper.

@@ -53,6 +53,23 @@ def test_monitor_is_camera_readouts_then_salient_objects(analysis):
     )
 
 
+def test_monitor_scales_a_frame_of_another_size_to_the_display_width():
+    """A 1280x720 log: the camera view is the frame scaled to 960x540, drawn on in place."""
+    import cv2
+
+    torch.manual_seed(0)
+    frame = cv2.resize(road_frames(1)[0], (1280, 720), interpolation=cv2.INTER_LINEAR)
+    a = Analyzer(PilotNet()).analyse(frame, Roi(0.1, 0.5, 0.8, 0.4))
+    cam = GroundCamera.default(1280, 720)
+    img = monitor.compose_monitor(a, cam, FrameInfo("big.mcap", 0, 1, 0.0, driver=None))
+    view = monitor.camera_view(a, cam, None)
+    assert view.shape == (540, 960, 3)
+    np.testing.assert_array_equal(img[:540], view)
+    scaled = cv2.resize(frame, (960, 540), interpolation=cv2.INTER_LINEAR)
+    np.testing.assert_array_equal(view[:200], scaled[:200])  # above the ROI and the paths
+    assert np.all(view[270:273, 100:860] == draw.ROI_GREEN), "the ROI's top edge at display size"
+
+
 def test_overlay_leaves_unmasked_pixels_dimmed_and_lights_masked_ones():
     rgb = np.full((4, 4, 3), 200, np.uint8)
     mask = np.zeros((4, 4), np.float32)
