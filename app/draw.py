@@ -57,13 +57,6 @@ def text_width(s: str, scale: float = 0.55, thickness: int = 1) -> int:
     return cv2.getTextSize(s, FONT, scale, thickness)[0][0]
 
 
-def resize_to_width(img: np.ndarray, width: int, nearest: bool = False) -> np.ndarray:
-    """Scale an image to `width` pixels keeping its aspect ratio."""
-    h = max(1, int(round(img.shape[0] * width / img.shape[1])))
-    interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
-    return cv2.resize(img, (width, h), interpolation=interp)
-
-
 def resize(img: np.ndarray, width: int, height: int, nearest: bool = False) -> np.ndarray:
     interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
     return cv2.resize(img, (width, height), interpolation=interp)

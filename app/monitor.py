@@ -94,7 +94,7 @@ def camera_view(
 
 
 def camera_view_height(frame: np.ndarray, width: int = WIDTH) -> int:
-    """Rows of the camera view: the frame scaled to `width` (as draw.resize_to_width)."""
+    """Rows of the camera view: the frame scaled to `width`, keeping its aspect ratio."""
     return max(1, int(round(frame.shape[0] * width / frame.shape[1])))
 
 
