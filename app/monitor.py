@@ -74,8 +74,13 @@ def camera_view(
     into `out` (display-size rows of a larger image) when given."""
     h, w = a.frame.shape[:2]
     scale = width / w
+    shape = (camera_view_height(a.frame, width), width, 3)
     if out is None:
-        out = np.empty((camera_view_height(a.frame, width), width, 3), np.uint8)
+        out = np.empty(shape, np.uint8)
+    elif out.shape != shape or out.dtype != np.uint8:
+        raise ValueError(
+            f"camera view of a {w}x{h} frame is uint8 {shape}, got {out.dtype} {out.shape}"
+        )
     if w == width:  # a frame at display width needs no resize, only the copy we draw on
         np.copyto(out, a.frame)
     else:

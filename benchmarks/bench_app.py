@@ -187,7 +187,7 @@ class Baseline:
 
         self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         self.server.gui.configure_theme(show_share_button=False, control_width="large")
-        # Distinct images, so that no two slider values a throttled step apart look the same.
+        # The first ten monitor frames of the log, one per slider value modulo ten.
         self.images = images
         self.slider_keys = slider_keys
         self.server.on_client_connect(self._connect)
@@ -204,7 +204,7 @@ class Baseline:
         play = gui.add_checkbox("Play", initial_value=False)
         self.play_boxes.append(play)
         # As the explorer lays out its monitor: in a panel docked left, at its natural size (in
-        # viser's floating control panel it would be scaled down to ~300 px wide: a ninth of the
+        # viser's floating control panel it would be scaled down to ~300 px wide: a tenth of the
         # pixels for the browser's compositor).
         panel = gui.add_panel()
         with panel.add_tab("Monitor"):
@@ -396,6 +396,8 @@ def main() -> int:
         help="also measure the baseline without the slider-key guard (viser exactly as shipped)",
     )
     args = ap.parse_args()
+    if args.frames < 10:
+        ap.error("--frames must be at least 10: the baseline pushes the first ten monitor images")
 
     from app_helpers import write_drive
     from playwright.sync_api import sync_playwright

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -12,7 +15,7 @@ from app.analysis import Analyzer
 from app.geometry import GroundCamera
 from app.monitor import FrameInfo
 from pilotnet.model import PilotNet
-from pilotnet.preprocess import Roi
+from pilotnet.preprocess import Roi, mask_to_frame
 
 
 @pytest.fixture(scope="module")
@@ -55,8 +58,6 @@ def test_monitor_is_camera_readouts_then_salient_objects(analysis):
 
 def test_monitor_scales_a_frame_of_another_size_to_the_display_width():
     """A 1280x720 log: the camera view is the frame scaled to 960x540, drawn on in place."""
-    import cv2
-
     torch.manual_seed(0)
     frame = cv2.resize(road_frames(1)[0], (1280, 720), interpolation=cv2.INTER_LINEAR)
     a = Analyzer(PilotNet()).analyse(frame, Roi(0.1, 0.5, 0.8, 0.4))
@@ -68,6 +69,13 @@ def test_monitor_scales_a_frame_of_another_size_to_the_display_width():
     scaled = cv2.resize(frame, (960, 540), interpolation=cv2.INTER_LINEAR)
     np.testing.assert_array_equal(view[:200], scaled[:200])  # above the ROI and the paths
     assert np.all(view[270:273, 100:860] == draw.ROI_GREEN), "the ROI's top edge at display size"
+    # Into rows of a wider image (not contiguous, so OpenCV resizes into its own array): the same.
+    wide = np.zeros((540, 1200, 3), np.uint8)
+    monitor.camera_view(a, cam, None, out=wide[:, :960])
+    np.testing.assert_array_equal(wide[:, :960], view)
+    assert not wide[:, 960:].any(), "nothing drawn beside the view"
+    with pytest.raises(ValueError, match="camera view"):
+        monitor.camera_view(a, cam, None, out=np.zeros((500, 960, 3), np.uint8))
 
 
 def test_overlay_leaves_unmasked_pixels_dimmed_and_lights_masked_ones():
@@ -95,9 +103,6 @@ def test_salient_row_is_the_blend_formula_at_display_size(analysis):
     """Left the ROI with its mask, right the frame with the mask mapped back, each compared with
     the float64 blend of the display-size image and mask. The ROI is blended at network size and
     then scaled (a ninth of the work), which may differ by a few grey levels at a mask's edges."""
-    import dataclasses
-
-    from pilotnet.preprocess import mask_to_frame
 
     mask = np.zeros((66, 200), np.float32)
     mask[20:40, 30:90] = 1.0  # a hard edge: the worst case for blending before scaling
