@@ -84,9 +84,8 @@ def camera_view(
     if w == width:  # a frame at display width needs no resize, only the copy we draw on
         np.copyto(out, a.frame)
     else:
-        img = cv2.resize(a.frame, out.shape[1::-1], dst=out, interpolation=cv2.INTER_LINEAR)
-        if img is not out:  # OpenCV allocated its own array after all
-            np.copyto(out, img)
+        # Into `out` itself: OpenCV reallocates dst only when its size or type differ.
+        cv2.resize(a.frame, shape[1::-1], dst=out, interpolation=cv2.INTER_LINEAR)
     img = out
     if driver is not None:
         draw_path(img, camera, driver, scale, draw.DRIVER)

@@ -69,7 +69,7 @@ def test_monitor_scales_a_frame_of_another_size_to_the_display_width():
     scaled = cv2.resize(frame, (960, 540), interpolation=cv2.INTER_LINEAR)
     np.testing.assert_array_equal(view[:200], scaled[:200])  # above the ROI and the paths
     assert np.all(view[270:273, 100:860] == draw.ROI_GREEN), "the ROI's top edge at display size"
-    # Into rows of a wider image (not contiguous, so OpenCV resizes into its own array): the same.
+    # Into the left part of a wider image (rows with a stride): the same view, nothing beside it.
     wide = np.zeros((540, 1200, 3), np.uint8)
     monitor.camera_view(a, cam, None, out=wide[:, :960])
     np.testing.assert_array_equal(wide[:, :960], view)
