@@ -22,6 +22,9 @@ from app.geometry import GroundCamera, arc_points
 AHEAD_M = (3.0, 43.0)
 SIDE_M = 12.0
 PX_PER_M = 8
+# Where a tab's 3D view starts: behind and above the car, looking down the road.
+CAMERA_POSITION = (-12.0, 0.0, 30.0)
+CAMERA_LOOK_AT = (20.0, 0.0, 0.0)
 
 
 @lru_cache(maxsize=8)
@@ -94,8 +97,8 @@ class RoadScene:
         )
         self._frustum: viser.CameraFrustumHandle | None = None
         self._camera: GroundCamera | None = None
-        client.camera.position = (-12.0, 0.0, 30.0)
-        client.camera.look_at = (20.0, 0.0, 0.0)
+        client.camera.position = CAMERA_POSITION
+        client.camera.look_at = CAMERA_LOOK_AT
         client.camera.up_direction = (0.0, 0.0, 1.0)
 
     def update(

@@ -16,6 +16,8 @@ import numpy as np
 import pytest
 from app_helpers import sensitive_model, write_drive
 
+from app.scene import CAMERA_POSITION
+
 CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
 ARGS = [
@@ -183,14 +185,21 @@ def test_arrow_keys_on_the_frame_slider_step_frames_and_leave_the_3d_view_alone(
     """
     page, session = open_tab(browser, explorer)
     camera = session.client.camera
-    wait_for(lambda: camera.update_timestamp > 0, what="the browser's camera")
 
-    def settled():  # the page may still send its initial pose once or twice
-        before = camera.wxyz.copy()
-        time.sleep(0.3)
-        return np.abs(camera.wxyz - before).max() < 1e-9
+    def settled():
+        # The tab's first pose comes from the server (RoadScene) and may reach the browser after
+        # the first render, with the browser's own default pose reported in between: wait for
+        # the starting pose, then for a second without any camera report (the browser reports
+        # its camera whenever it moves).
+        if camera.update_timestamp == 0 or not np.allclose(
+            camera.position, CAMERA_POSITION, atol=0.05
+        ):
+            return False
+        stamp = camera.update_timestamp
+        time.sleep(1.0)
+        return camera.update_timestamp == stamp
 
-    wait_for(settled, what="the camera to keep still")
+    wait_for(settled, what="the camera to keep still at the scene's starting pose")
     wxyz = camera.wxyz.copy()
     handle = slider_handle(page, "Frame")
     handle.focus()
