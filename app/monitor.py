@@ -86,15 +86,14 @@ def camera_view(
     else:
         # Into `out` itself: OpenCV reallocates dst only when its size or type differ.
         cv2.resize(a.frame, shape[1::-1], dst=out, interpolation=cv2.INTER_LINEAR)
-    img = out
     if driver is not None:
-        draw_path(img, camera, driver, scale, draw.DRIVER)
-    draw_path(img, camera, a.prediction, scale, draw.PREDICTED)
+        draw_path(out, camera, driver, scale, draw.DRIVER)
+    draw_path(out, camera, a.prediction, scale, draw.PREDICTED)
     x0, y0, x1, y1 = _roi_box(a.roi, w, h, scale)
     cv2.rectangle(
-        img, (x0, y0), (x1, y1), draw.ROI_GREEN, ROI_LINE_PX
+        out, (x0, y0), (x1, y1), draw.ROI_GREEN, ROI_LINE_PX
     )  # no anti-aliasing: pure green
-    return img
+    return out
 
 
 def camera_view_height(frame: np.ndarray, width: int = WIDTH) -> int:

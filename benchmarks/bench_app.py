@@ -388,7 +388,10 @@ def main() -> int:
     )
     ap.add_argument("--frames", type=int, default=150, help="frames in the generated 960x540 log")
     ap.add_argument(
-        "--rounds", type=int, default=3, help="rounds, alternating the apps; medians are shown"
+        "--rounds",
+        type=int,
+        default=3,
+        help="rounds, alternating the apps; latency over all their steps, rates their median",
     )
     ap.add_argument(
         "--bare-viser",

@@ -87,13 +87,18 @@ def test_overlay_leaves_unmasked_pixels_dimmed_and_lights_masked_ones():
     assert out[0, 0, 1] > 200 and out[0, 0, 0] < 100, "a fully salient pixel is green"
 
 
+def blend_reference(rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """The overlay in float64: 0.55 * rgb * (1 - w) + LIT * w with w = 0.85 * clip(mask, 0, 1)."""
+    w = 0.85 * np.clip(mask, 0, 1)[..., None]
+    return 0.55 * rgb * (1 - w) + np.array(draw.LIT, np.float64) * w
+
+
 def test_overlay_equals_the_blend_formula_to_one_grey_level():
-    """0.55 * rgb * (1 - w) + LIT * w with w = 0.85 * mask, computed in float64 as a reference."""
+    """The overlay against its formula computed in float64 (blend_reference)."""
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 256, (37, 53, 3), dtype=np.uint8)
     mask = rng.uniform(-0.2, 1.2, (37, 53)).astype(np.float32)  # out of range clips to [0, 1]
-    w = 0.85 * np.clip(mask, 0, 1)[..., None]
-    ref = 0.55 * rgb * (1 - w) + np.array(draw.LIT, np.float64) * w
+    ref = blend_reference(rgb, mask)
     out = draw.overlay_mask(rgb, mask)
     assert out.dtype == np.uint8 and out.shape == rgb.shape
     assert np.abs(out.astype(np.float64) - ref).max() <= 1.0
@@ -103,7 +108,6 @@ def test_salient_row_is_the_blend_formula_at_display_size(analysis):
     """Left the ROI with its mask, right the frame with the mask mapped back, each compared with
     the float64 blend of the display-size image and mask. The ROI is blended at network size and
     then scaled (a ninth of the work), which may differ by a few grey levels at a mask's edges."""
-
     mask = np.zeros((66, 200), np.float32)
     mask[20:40, 30:90] = 1.0  # a hard edge: the worst case for blending before scaling
     mask[:, 120:] = np.linspace(0, 1, 80, dtype=np.float32)
@@ -114,17 +118,12 @@ def test_salient_row_is_the_blend_formula_at_display_size(analysis):
     rw = 960 - 8 - int(round(rh * w / h))
     fw = 960 - 8 - rw
     assert row.shape == (rh, 960, 3)
-
-    def blend(rgb, m):
-        wgt = 0.85 * np.clip(m, 0, 1)[..., None]
-        return 0.55 * rgb * (1 - wgt) + np.array(draw.LIT, np.float64) * wgt
-
-    left = blend(draw.resize(a.roi_rgb, rw, rh), draw.resize(mask, rw, rh))
+    left = blend_reference(draw.resize(a.roi_rgb, rw, rh), draw.resize(mask, rw, rh))
     err = np.abs(row[:, :rw].astype(np.float64) - left)
     assert err.max() <= 16 and err.mean() <= 0.5, (err.max(), err.mean())
     smooth = err[:, int(np.ceil(125 / 200 * rw)) :]  # away from the block, a smooth gradient
     assert smooth.max() <= 2, smooth.max()
-    right = blend(draw.resize(a.frame, fw, rh), mask_to_frame(mask, a.roi, fw, rh))
+    right = blend_reference(draw.resize(a.frame, fw, rh), mask_to_frame(mask, a.roi, fw, rh))
     assert np.abs(row[:, rw + 8 :].astype(np.float64) - right).max() <= 1.0
     lit = row[int(30 / 66 * rh), int(60 / 200 * rw)]
     assert lit[1] > 180 and lit[0] < 120, "the salient block is lit green"
