@@ -39,6 +39,22 @@ class FrameAnalysis:
         h, w = self.frame.shape[:2]
         return mask_to_frame(self.mask, self.roi, w, h)
 
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the arrays it holds, `mask_frame` counted whether it is computed yet or not
+        (what a cached analysis may grow to)."""
+        h, w = self.frame.shape[:2]
+        tensors = [
+            self.x,
+            self.vbp.mask,
+            self.vbp.output,
+            *self.vbp.averaged,
+            *self.vbp.intermediate,
+        ]
+        arrays = self.frame.nbytes + self.roi_rgb.nbytes + self.mask.nbytes + 4 * h * w
+        distinct = {id(t): t for t in tensors}.values()  # the top level's map is its own mask
+        return arrays + sum(t.element_size() * t.nelement() for t in distinct)
+
 
 class Analyzer:
     """Runs the model and a saliency method on frames; not shared between threads."""

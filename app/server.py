@@ -6,10 +6,12 @@ import collections
 import threading
 from pathlib import Path
 
+import cv2
 import torch
 import viser
 
 from app.catalog import RecordingInfo, build_catalog
+from app.framecache import FrameCache
 from app.session import ClientSession
 
 
@@ -24,6 +26,7 @@ class Explorer:
         port: int = 8080,
         model_label: str = "",
         verbose: bool = False,
+        cache_mb: int = 512,
     ):
         self.model = model.eval()
         self.model_label = model_label
@@ -31,7 +34,13 @@ class Explorer:
         # PilotNet forward is tiny (27 M multiply-adds), so intra-op threads only contend.
         self._torch_threads = torch.get_num_threads()
         torch.set_num_threads(1)
+        # The same for OpenCV, whose resizes and colour conversions would otherwise split each
+        # call over the cores: 13.4 against 11.8 ms of CPU per frame, for no gain in time.
+        self._cv2_threads = cv2.getNumThreads()
+        cv2.setNumThreads(1)
         self.catalog: list[RecordingInfo] = build_catalog(paths)
+        # Frames already read, analysed and composed, for every tab (6 MB a 960x540 frame).
+        self.frame_cache = FrameCache(cache_mb * 2**20)
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         # The share button is the only part of the client that reaches the internet.
         self.server.gui.configure_theme(
@@ -76,3 +85,4 @@ class Explorer:
             s.close()
         self.server.stop()
         torch.set_num_threads(self._torch_threads)  # the process may go on (tests, `demo`)
+        cv2.setNumThreads(self._cv2_threads)

@@ -514,6 +514,12 @@ class ClientSession(Controls):
     def _prepare(self, analyzer: Analyzer, rec, idx: int, i: int, roi: Roi, method: str):
         """(frame, analysis, monitor image, time text) of frame `i` of catalog entry `idx`;
         PilotNetError for a frame that cannot be read."""
+        # Everything below depends on the recording, frame, ROI and method only (the model is
+        # the server's), so all tabs share what any of them prepared.
+        cache_key = (idx, i, method, roi)
+        ready = self.explorer.frame_cache.get(cache_key)
+        if ready is not None:
+            return ready
         info = self.explorer.catalog[idx]
         frame = rec[i]
         a = analyzer.analyse(frame.image, roi, method)
@@ -523,6 +529,7 @@ class ClientSession(Controls):
         finfo = FrameInfo(info.name, i, len(rec), t_s, frame.steering, camera.assumed)
         img = monitor.compose_monitor(a, camera, finfo)
         text = f"t = {t_s:.2f} s of {info.duration_s:.2f} s, frame {i + 1} of {len(rec)}"
+        self.explorer.frame_cache.put(cache_key, (frame, a, img, text), a.nbytes + img.nbytes)
         return frame, a, img, text
 
     def _camera_for(self, idx: int, rec, w: int, h: int) -> GroundCamera:

@@ -14,9 +14,14 @@ same in both and the ratio says what the explorer adds):
 1. slider latency: a "Frame" slider step (a key press, keydown and keyup, dispatched in the page)
    until the new image is in the page, p50 and p95 over `--moves` steps, 960x540 frames, model
    and saliency included; stepping one frame at a time lets the explorer prepare the next frame
-   ahead, so the same steps are measured again with that switched off (the cost of any jump);
+   ahead, so the same steps are measured again with that switched off (the cost of any jump),
+   and backwards, over the frames the explorer has kept in its frame cache;
 2. playback: images per second arriving in the page while playing at 30 frames/s;
-3. four tabs scrubbing at once: images per second per tab.
+3. four tabs scrubbing at once: images per second per tab; the tabs sweep the same frames, which
+   the explorer's frame cache shares between them, so they are measured again with it off.
+
+Playback and the four tabs start from an empty frame cache (a first viewing); the notes under
+the table say how many frames the cache gave them.
 
 Each page is measured 3 s after it has loaded (the explorer draws its first panels meanwhile).
 The baseline carries the explorer's slider-key guard (static/slider_keys.js), so both run the
@@ -262,39 +267,51 @@ def slider_id(page, label: str) -> str:
     return page.locator("label", has_text=label).first.get_attribute("for")
 
 
-def step_latencies(page, moves: int) -> np.ndarray:
-    """ms from each of `moves` ArrowRight presses on "Frame" to its new image (NaN: none in 5 s)."""
+def step_latencies(page, moves: int, key: str = "ArrowRight") -> np.ndarray:
+    """ms from each of `moves` presses of `key` on "Frame" to its new image (NaN: none in 5 s)."""
     sid = slider_id(page, "Frame")
-    return np.array(page.evaluate(LATENCY_JS, [sid, moves, 120, "ArrowRight"]), float)
+    return np.array(page.evaluate(LATENCY_JS, [sid, moves, 120, key]), float)
 
 
-def measure(browser, url: str, moves: int, seconds: float, play, after_latency=None) -> dict:
+def four_tabs(browser, url: str, seconds: float) -> list[float]:
+    """Images per second in each of four tabs scrubbing "Frame" at once."""
+    pages = [open_page(browser, url) for _ in range(4)]
+    # Start a scrub in every page, then collect (the promises run concurrently).
+    for p in pages:
+        p.evaluate(
+            f"() => {{ window.__scrub = ({SCRUB_JS})([{slider_id(p, 'Frame')!r}, {int(seconds * 1000)}, 20]); }}"
+        )
+    rates = [float(p.evaluate("() => window.__scrub")) for p in pages]
+    for p in pages:
+        p.context.close()
+    return rates
+
+
+def measure(browser, url: str, moves: int, seconds: float, play, between=None) -> dict:
+    """One round on one app; `between(phase)` is called before "back", "playback", "tabs" and
+    after them ("end"), for the explorer's own bookkeeping."""
+    between = between or (lambda _phase: None)
     page = open_page(browser, url)
     lat = step_latencies(page, moves)
-    if after_latency is not None:
-        after_latency()
+    between("back")
+    # The same frames again, backwards: the explorer has them in its frame cache.
+    back = step_latencies(page, moves, "ArrowLeft")
+    between("playback")
     play(True)
     time.sleep(0.5)
     fps = page.evaluate(COUNT_JS, int(seconds * 1000))
     play(False)
     time.sleep(0.5)
     page.context.close()
-    pages = [open_page(browser, url) for _ in range(4)]
-    rates: list[float] = [0.0] * 4
-    # Four tabs at once: start a scrub in every page, then collect (the promises run concurrently).
-    for p in pages:
-        p.evaluate(
-            f"() => {{ window.__scrub = ({SCRUB_JS})([{slider_id(p, 'Frame')!r}, {int(seconds * 1000)}, 20]); }}"
-        )
-    for k, p in enumerate(pages):
-        rates[k] = float(p.evaluate("() => window.__scrub"))
-    for p in pages:
-        p.context.close()
+    between("tabs")
+    rates = four_tabs(browser, url, seconds)
+    between("end")
     return {
         "p50": percentile(lat, 50),
         "p95": percentile(lat, 95),
-        "lost": int(np.isnan(lat).sum()),
+        "lost": int(np.isnan(lat).sum() + np.isnan(back).sum()),
         "lat": lat.tolist(),
+        "back": back.tolist(),
         "fps": float(fps),
         "tabs": rates,
     }
@@ -311,16 +328,33 @@ def measure_explorer(browser, log: Path, model, args, server_stats: list[dict]) 
             s.gui_fps.value = 30
             s.gui_play.value = on
 
-    def keep_latency_stats() -> None:
-        # The slider moves only: the playback that follows pushes frames of its own.
-        time.sleep(0.3)
-        for s in list(explorer.sessions.values()):
-            stats = {k: list(v) for k, v in s.stats.items()}
-            stats["prefetch"] = [s.prefetch_hits, s.prefetch_misses]
-            server_stats.append(stats)
+    cache = explorer.frame_cache
 
+    def between(phase: str) -> None:
+        if phase == "back":
+            # The forward steps only: what follows reuses frames or pushes its own.
+            time.sleep(0.3)
+            for s in list(explorer.sessions.values()):
+                stats = {k: list(v) for k, v in s.stats.items()}
+                stats["prefetch"] = [s.prefetch_hits, s.prefetch_misses]
+                server_stats.append(stats)
+        if phase in ("playback", "tabs"):
+            # Playback and the tabs start on frames the steps have cached: they are measured
+            # from an empty cache, as a first viewing, and report what it gave them meanwhile.
+            cache.clear()
+        counts[phase] = np.array([cache.hits, cache.misses])
+
+    counts: dict[str, np.ndarray] = {}
     try:
-        return measure(browser, explorer.url, args.moves, args.seconds, play, keep_latency_stats)
+        out = measure(browser, explorer.url, args.moves, args.seconds, play, between)
+        out["cache"] = {
+            "playback": (counts["tabs"] - counts["playback"]).tolist(),
+            "tabs": (counts["end"] - counts["tabs"]).tolist(),
+        }
+        cache.clear()
+        cache.max_bytes = 0
+        out["tabs_nocache"] = four_tabs(browser, explorer.url, args.seconds)
+        return out
     finally:
         explorer.stop()
 
@@ -367,9 +401,13 @@ def combine_rounds(rounds: list[dict]) -> dict:
     """Latency percentiles over the steps of all rounds; each rate's median over the rounds (each
     tab's on its own); `rounds` keeps each round's numbers."""
     lat = np.concatenate([np.array(r["lat"], float) for r in rounds])
+    back = np.concatenate([np.array(r["back"], float) for r in rounds])
     out = {k: percentile(lat, q) for k, q in (("p50", 50), ("p95", 95))}
+    out |= {f"back_{k}": percentile(back, q) for k, q in (("p50", 50), ("p95", 95))}
     out["fps"] = float(np.median([r["fps"] for r in rounds]))
-    out["tabs"] = [float(np.median([r["tabs"][k] for r in rounds])) for k in range(4)]
+    for key in ("tabs", "tabs_nocache"):
+        if key in rounds[0]:
+            out[key] = [float(np.median([r[key][k] for r in rounds])) for k in range(4)]
     out["lost"] = int(sum(r["lost"] for r in rounds))
     out["rounds"] = rounds
     return out
@@ -434,10 +472,13 @@ def main() -> int:
     def cell(m: dict | None, key: str, k: int | None) -> float | None:
         return None if m is None else m[key] if k is None else m[key][k]
 
-    def row(name: str, key: str, unit: str, k: int | None = None, a: float | None = None) -> None:
-        """One table row: explorer (`a`, else its `key`), baseline, ratio, viser as shipped."""
+    def row(
+        name: str, key: str, unit: str, k: int | None = None, a: float | None = None, bkey=None
+    ) -> None:
+        """One table row: explorer (`a`, else its `key`), baseline (its `bkey`, else `key`),
+        ratio, viser as shipped."""
         a = cell(ours, key, k) if a is None else a
-        b, c = cell(theirs, key, k), cell(bare, key, k)
+        b, c = cell(theirs, bkey or key, k), cell(bare, bkey or key, k)
         ratio = a / b if b else float("nan")
         extra = "" if c is None else f" {c:>10.1f} {unit:<5} |"
         print(
@@ -466,14 +507,25 @@ def main() -> int:
     cold = np.array(unprepared, float)
     for q in (50, 95):
         row(f"same, no frame prepared, p{q}", f"p{q}", "ms", a=percentile(cold, q))
+    for q in (50, 95):
+        row(f"step back over frames seen, p{q}", f"back_p{q}", "ms")
     row("playback at 30 fps, images/s", "fps", "1/s")
     for k in range(4):
         row(f"4 tabs scrubbing: tab {k + 1}, images/s", "tabs", "1/s", k)
+    for k in range(4):
+        row(f"same, no frame cache: tab {k + 1}", "tabs_nocache", "1/s", k, bkey="tabs")
     per_round = []
-    for key, name in (("p50", "p50"), ("p95", "p95"), ("fps", "playback"), ("tabs", "4 tabs")):
+    for key, name in (
+        ("p50", "p50"),
+        ("p95", "p95"),
+        ("fps", "playback"),
+        ("tabs", "4 tabs"),
+        ("tabs_nocache", "4 tabs no cache"),
+    ):
         pairs = zip(ours["rounds"], theirs["rounds"], strict=True)
+        tk = "tabs" if key == "tabs_nocache" else key
         ratios = [
-            np.mean(o[key]) / np.mean(t[key]) if np.mean(t[key]) else float("nan") for o, t in pairs
+            np.mean(o[key]) / np.mean(t[tk]) if np.mean(t[tk]) else float("nan") for o, t in pairs
         ]
         per_round.append(f"{name} " + " ".join(f"{r:.2f}" for r in ratios))
     print(
@@ -492,6 +544,11 @@ def main() -> int:
                 f"compute p50 {np.percentile(comp, 50):.1f} ms, p95 {np.percentile(comp, 95):.1f} ms; "
                 f"frame prepared ahead for {hits} of {hits + misses} frames shown"
             )
+    for phase in ("playback", "tabs"):
+        hits, misses = np.sum([r["cache"][phase] for r in ours["rounds"]], axis=0)
+        print(
+            f"explorer frame cache during {phase} (emptied before it): {hits} hits, {misses} misses"
+        )
     print(
         f"(slider steps without a new image within 5 s: explorer {ours['lost']}, baseline {theirs['lost']})"
     )
@@ -500,6 +557,7 @@ def main() -> int:
         and ours["p95"] <= 1.2 * theirs["p95"]
         and ours["fps"] >= 25
         and min(ours["tabs"]) >= 15
+        and min(ours["tabs_nocache"]) >= 15
     )
     print(
         "targets (p50, p95 <= 1.2x baseline; playback >= 25/s; 4 tabs >= 15/s each):",

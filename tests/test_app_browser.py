@@ -297,6 +297,37 @@ def test_two_tabs_keep_independent_state(browser, explorer):
     page2.context.close()
 
 
+def test_a_frame_shown_before_is_reused_by_this_tab_and_others_until_the_roi_changes(
+    browser, explorer
+):
+    """Stepping back to a frame, or another tab stepping onto it, shows the very image prepared
+    the first time (the shared frame cache, not a second read and analysis); a new ROI is a new
+    view and is prepared again."""
+    from pilotnet.preprocess import Roi
+
+    page, session = open_tab(browser, explorer)
+    move_slider(page, "Frame", "ArrowRight", 3)
+    wait_for(lambda: session.rendered.state.frame == 3, what="frame 3 rendered")
+    shown = session.rendered.monitor
+    move_slider(page, "Frame", "ArrowRight", 1)
+    wait_for(lambda: session.rendered.state.frame == 4, what="frame 4 rendered")
+    assert session.rendered.monitor is not shown
+    move_slider(page, "Frame", "ArrowLeft", 1)
+    wait_for(lambda: session.rendered.state.frame == 3, what="back at frame 3")
+    assert session.rendered.monitor is shown
+    page2, s2 = open_tab(browser, explorer)
+    move_slider(page2, "Frame", "ArrowRight", 3)
+    wait_for(lambda: s2.rendered.state.frame == 3, what="tab 2 at frame 3")
+    assert s2.rendered.monitor is shown
+    page2.context.close()
+    roi = Roi(0.1, 0.4, 0.8, 0.5)
+    session.update(roi_override=roi)
+    wait_for(lambda: session.rendered.analysis.roi == roi, what="frame 3 with the new ROI")
+    assert session.rendered.state.frame == 3
+    assert np.abs(session.rendered.monitor.astype(int) - shown).mean() > 1.0
+    page.context.close()
+
+
 def test_a_broken_recording_gives_a_notification_and_the_server_keeps_answering(browser, explorer):
     """Opening the broken log shows its reason; other tabs and plain HTTP requests still work; a
     corrupt frame shows a placeholder saying why."""

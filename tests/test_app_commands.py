@@ -32,6 +32,15 @@ def test_serve_help_offers_the_untrained_model(capsys):
     assert "--model FILE" in out and "untrained" in out and "--port" in out
 
 
+def test_serve_takes_a_frame_cache_size_and_refuses_a_negative_one(capsys):
+    assert build_parser().parse_args(["serve", "--cache-mb", "64"]).cache_mb == 64
+    assert build_parser().parse_args(["serve"]).cache_mb == 512
+    for bad in ("-1", "lots"):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(["serve", "--cache-mb", bad])
+        assert f"'{bad}' is not a whole number of megabytes" in capsys.readouterr().err
+
+
 def test_export_monitor_writes_a_png_and_refuses_to_overwrite(tmp_path, capsys):
     log = write_drive(tmp_path / "d.mcap", 3)
     out = tmp_path / "m.png"

@@ -13,6 +13,16 @@ __all__ = ["BUNDLED_RECORDINGS", "serve"]
 BUNDLED_RECORDINGS = Path(__file__).resolve().parents[2] / "recordings"
 
 
+def _megabytes(text: str) -> int:
+    try:
+        mb = int(text)
+    except ValueError:
+        mb = -1
+    if mb < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of megabytes >= 0")
+    return mb
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "serve",
@@ -43,6 +53,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--port", type=int, default=8080, help="port (default 8080; the next free one if busy)"
     )
+    p.add_argument(
+        "--cache-mb",
+        type=_megabytes,
+        default=512,
+        metavar="MB",
+        help=(
+            "memory for frames already analysed, shared by all tabs, so a frame seen again shows "
+            "at once (default 512, about 80 frames of 960x540; 0 keeps none)"
+        ),
+    )
     p.set_defaults(func=run)
 
 
@@ -51,6 +71,7 @@ def serve(
     model: str | None = None,
     host: str = "127.0.0.1",
     port: int = 8080,
+    cache_mb: int = 512,
 ) -> int:
     """Run the explorer until interrupted; the lead's `pilotnet demo` calls this too."""
     from pilotnet.checkpoint import resolve_model  # torch: only once the command runs
@@ -59,7 +80,12 @@ def serve(
     from app.server import Explorer  # viser is imported by the app only, never by pilotnet/
 
     explorer = Explorer(
-        list(paths) if paths else [BUNDLED_RECORDINGS], m, host, port, model_label=label
+        list(paths) if paths else [BUNDLED_RECORDINGS],
+        m,
+        host,
+        port,
+        model_label=label,
+        cache_mb=cache_mb,
     )
     n_ok = sum(1 for i in explorer.catalog if not i.error)
     print(
@@ -79,4 +105,4 @@ def serve(
 
 
 def run(args: argparse.Namespace) -> int:
-    return serve(args.paths, args.model, args.host, args.port)
+    return serve(args.paths, args.model, args.host, args.port, args.cache_mb)
