@@ -11,10 +11,11 @@ from typing import Any
 class FrameCache:
     """Values by key, evicting the least recently used once they hold more than `max_bytes`.
 
-    The explorer keeps each frame it has read, analysed and composed here, so a frame seen again
-    (scrubbing back, a playback loop, a second tab on the same recording) costs only its push.
-    Safe to use from several threads: every tab's render and prefetch workers share one.
-    `max_bytes=0` keeps nothing.
+    The explorer keeps each frame it has read, analysed and composed here, so one of the last
+    frames any tab prepared (scrubbing back over them, a second tab on the same stretch of a
+    recording, a loop shorter than the budget) costs only its push. A sweep over more frames than
+    the budget holds finds nothing: the oldest goes first. Safe to use from several threads:
+    every tab's render and prefetch workers share one. `max_bytes=0` keeps nothing.
     """
 
     def __init__(self, max_bytes: int):
@@ -38,13 +39,14 @@ class FrameCache:
             return item[0]
 
     def put(self, key: Hashable, value: Any, nbytes: int) -> None:
-        """Store `value` as taking `nbytes`; a value larger than the whole budget is not kept."""
-        if nbytes > self.max_bytes:
-            return
+        """Store `value` as taking `nbytes`; a value larger than the whole budget is not kept
+        (nor is an older value under the same key)."""
         with self._lock:
             old = self._items.pop(key, None)
             if old is not None:
                 self._bytes -= old[1]
+            if nbytes > self.max_bytes:
+                return
             self._items[key] = (value, nbytes)
             self._bytes += nbytes
             while self._bytes > self.max_bytes:

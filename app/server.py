@@ -39,8 +39,8 @@ class Explorer:
         self._cv2_threads = cv2.getNumThreads()
         cv2.setNumThreads(1)
         self.catalog: list[RecordingInfo] = build_catalog(paths)
-        # Frames already read, analysed and composed, for every tab (6 MB a 960x540 frame).
-        self.frame_cache = FrameCache(cache_mb * 2**20)
+        # Frames already read, analysed and composed, for every tab (6.4 MB a 960x540 frame).
+        self.frame_cache = FrameCache(cache_mb * 10**6)
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         # The share button is the only part of the client that reaches the internet.
         self.server.gui.configure_theme(

@@ -529,6 +529,9 @@ class ClientSession(Controls):
         finfo = FrameInfo(info.name, i, len(rec), t_s, frame.steering, camera.assumed)
         img = monitor.compose_monitor(a, camera, finfo)
         text = f"t = {t_s:.2f} s of {info.duration_s:.2f} s, frame {i + 1} of {len(rec)}"
+        # Other tabs will show these very arrays: an edit in place would change their views too.
+        for arr in (img, a.frame, a.roi_rgb, a.mask):
+            arr.setflags(write=False)
         self.explorer.frame_cache.put(cache_key, (frame, a, img, text), a.nbytes + img.nbytes)
         return frame, a, img, text
 

@@ -3,8 +3,8 @@
     .venv/bin/python benchmarks/bench_app.py [--moves 40] [--seconds 6] [--rounds 3]
                                              [--model FILE|untrained] [--bare-viser]
 
-(Not part of `make bench`: it needs Chromium at /usr/bin/chromium and takes about 8 minutes
-with the defaults, 11 with `--bare-viser`.)
+(Not part of `make bench`: it needs Chromium at /usr/bin/chromium, and the README's command
+`--moves 60 --seconds 5 --rounds 3 --bare-viser` takes about 16 minutes.)
 
 Three measurements, each also on a baseline app that only pushes precomputed images: the
 explorer's own monitor images of the benchmark log, shown where the explorer shows its monitor
@@ -143,8 +143,9 @@ def frame_cost_ms(log: Path, model, n: int = 30) -> tuple[dict[str, float], list
     from app.geometry import GroundCamera
     from pilotnet.recordings import open_recording
 
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # as the explorer runs it
+    threads, cv2_threads = torch.get_num_threads(), cv2.getNumThreads()
+    torch.set_num_threads(1)  # as the explorer runs them
+    cv2.setNumThreads(1)
     stages: dict[str, list[float]] = {"read": [], "analyse": [], "compose": [], "jpeg": []}
     images: list[np.ndarray] = []
     analyzer = Analyzer(model)
@@ -170,6 +171,7 @@ def frame_cost_ms(log: Path, model, n: int = 30) -> tuple[dict[str, float], list
             for k, dt in zip(stages, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
                 stages[k].append(1000 * dt)
     torch.set_num_threads(threads)
+    cv2.setNumThreads(cv2_threads)
     out = {k: float(np.median(v)) for k, v in stages.items()}
     out["total"] = sum(out.values())
     return out, images
@@ -312,6 +314,8 @@ def measure(browser, url: str, moves: int, seconds: float, play, between=None) -
         "lost": int(np.isnan(lat).sum() + np.isnan(back).sum()),
         "lat": lat.tolist(),
         "back": back.tolist(),
+        "back_p50": percentile(back, 50),
+        "back_p95": percentile(back, 95),
         "fps": float(fps),
         "tabs": rates,
     }
@@ -518,6 +522,8 @@ def main() -> int:
     for key, name in (
         ("p50", "p50"),
         ("p95", "p95"),
+        ("back_p50", "back p50"),
+        ("back_p95", "back p95"),
         ("fps", "playback"),
         ("tabs", "4 tabs"),
         ("tabs_nocache", "4 tabs no cache"),
@@ -560,7 +566,8 @@ def main() -> int:
         and min(ours["tabs_nocache"]) >= 15
     )
     print(
-        "targets (p50, p95 <= 1.2x baseline; playback >= 25/s; 4 tabs >= 15/s each):",
+        "targets (p50, p95 <= 1.2x baseline; playback >= 25/s; 4 tabs >= 15/s each, with and "
+        "without the frame cache):",
         "met" if ok else "NOT met",
     )
     return 0

@@ -301,8 +301,8 @@ def test_a_frame_shown_before_is_reused_by_this_tab_and_others_until_the_roi_cha
     browser, explorer
 ):
     """Stepping back to a frame, or another tab stepping onto it, shows the very image prepared
-    the first time (the shared frame cache, not a second read and analysis); a new ROI is a new
-    view and is prepared again."""
+    the first time (the shared frame cache, not a second read and analysis); a new ROI or saliency
+    method is a new view and is prepared again."""
     from pilotnet.preprocess import Roi
 
     page, session = open_tab(browser, explorer)
@@ -324,7 +324,11 @@ def test_a_frame_shown_before_is_reused_by_this_tab_and_others_until_the_roi_cha
     session.update(roi_override=roi)
     wait_for(lambda: session.rendered.analysis.roi == roi, what="frame 3 with the new ROI")
     assert session.rendered.state.frame == 3
-    assert np.abs(session.rendered.monitor.astype(int) - shown).mean() > 1.0
+    with_roi = session.rendered.monitor
+    assert np.abs(with_roi.astype(int) - shown).mean() > 1.0
+    session.update(method="gradient")  # another method is another mask on the same frame
+    wait_for(lambda: session.rendered.analysis.method == "gradient", what="the gradient's mask")
+    assert np.abs(session.rendered.monitor.astype(int) - with_roi).mean() > 0.1
     page.context.close()
 
 

@@ -41,6 +41,33 @@ def test_serve_takes_a_frame_cache_size_and_refuses_a_negative_one(capsys):
         assert f"'{bad}' is not a whole number of megabytes" in capsys.readouterr().err
 
 
+def test_serve_hands_the_cache_size_to_the_explorer_and_stops_it(monkeypatch, capsys):
+    """From the command line to the server: the explorer gets --cache-mb, and Ctrl-C stops it."""
+    import types
+
+    import app.server
+    import pilotnet.commands.serve as serve_cmd
+
+    seen: dict = {}
+
+    class FakeExplorer:
+        def __init__(self, paths, model, host, port, model_label="", cache_mb=None):
+            seen.update(host=host, cache_mb=cache_mb)
+            self.catalog, self.url = [], "http://127.0.0.1:1"
+
+        def stop(self):
+            seen["stopped"] = True
+
+    def interrupt(_seconds):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(app.server, "Explorer", FakeExplorer)
+    monkeypatch.setattr(serve_cmd, "time", types.SimpleNamespace(sleep=interrupt))
+    assert main(["serve", "--model", "untrained", "--cache-mb", "64"]) == 0
+    assert seen == {"host": "127.0.0.1", "cache_mb": 64, "stopped": True}
+    assert "PilotNet explorer: http://127.0.0.1:1" in capsys.readouterr().out
+
+
 def test_export_monitor_writes_a_png_and_refuses_to_overwrite(tmp_path, capsys):
     log = write_drive(tmp_path / "d.mcap", 3)
     out = tmp_path / "m.png"

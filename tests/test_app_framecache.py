@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import threading
 
 import pytest
@@ -46,6 +47,8 @@ def test_storing_a_key_again_replaces_it_and_counts_its_bytes_once():
     cache.put("a", 1, 40)
     cache.put("a", 2, 30)
     assert cache.get("a") == 2 and cache.nbytes == 30 and len(cache) == 1
+    cache.put("a", 3, 101)  # too large to keep: the older value must not stand in for it
+    assert cache.get("a") is None and cache.nbytes == 0
 
 
 def test_hits_and_misses_are_counted():
@@ -56,21 +59,31 @@ def test_hits_and_misses_are_counted():
 
 
 def test_threads_putting_and_getting_at_once_keep_the_byte_count_exact():
+    """Eight threads, switched every microsecond so that each step of a `put` (remove the old
+    value, add the new one, evict) can be interleaved with another thread's."""
     cache = FrameCache(max_bytes=1000)
     errors: list[str] = []
 
     def work(t: int) -> None:
-        for i in range(2000):
-            cache.put((t, i % 50), i, 7 + (i % 5))
-            value = cache.get((t, (i * 7) % 50))
-            if value is not None and not isinstance(value, int):
-                errors.append(repr(value))
+        try:
+            for i in range(2000):
+                cache.put((t, i % 50), i, 7 + (i % 5))
+                value = cache.get((t, (i * 7) % 50))
+                if value is not None and not isinstance(value, int):
+                    errors.append(repr(value))
+        except Exception as e:  # a thread's exception would otherwise be only a warning
+            errors.append(f"{type(e).__name__}: {e}")
 
     threads = [threading.Thread(target=work, args=(t,)) for t in range(8)]
-    for th in threads:
-        th.start()
-    for th in threads:
-        th.join()
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+    finally:
+        sys.setswitchinterval(interval)
     assert not errors
     # The declared sizes of what is held, summed independently of the running count.
     held = sum(n for _, n in cache._items.values())

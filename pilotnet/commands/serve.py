@@ -59,8 +59,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=512,
         metavar="MB",
         help=(
-            "memory for frames already analysed, shared by all tabs, so a frame seen again shows "
-            "at once (default 512, about 80 frames of 960x540; 0 keeps none)"
+            "memory for the frames last analysed, shared by all tabs: going back to one of them "
+            "shows it at once (default 512, the last 80 frames of 960x540; 0 keeps none)"
         ),
     )
     p.set_defaults(func=run)
