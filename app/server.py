@@ -11,8 +11,9 @@ import torch
 import viser
 
 from app.catalog import RecordingInfo, build_catalog
-from app.framecache import FrameCache
+from app.lrucache import LruCache
 from app.session import ClientSession
+from app.shiftview import CurveStore
 
 
 class Explorer:
@@ -40,7 +41,9 @@ class Explorer:
         cv2.setNumThreads(1)
         self.catalog: list[RecordingInfo] = build_catalog(paths)
         # Frames already read, analysed and composed, for every tab (6.4 MB a 960x540 frame).
-        self.frame_cache = FrameCache(cache_mb * 10**6)
+        self.frame_cache = LruCache(cache_mb * 10**6)
+        # Shift-test curves, computed once for all tabs (each new tab opens on the same frame).
+        self.curve_store = CurveStore()
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         # The share button is the only part of the client that reaches the internet.
         self.server.gui.configure_theme(

@@ -133,7 +133,7 @@ class ClientSession(Controls):
         self._text_time = 0.0
         self._text_pending: str | None = None  # held back by TEXT_HZ; the panel worker shows it
         self._text_lock = threading.Lock()
-        self.curves = CurveWorker(explorer.model, self._dirty.set)
+        self.curves = CurveWorker(explorer.model, self._dirty.set, explorer.curve_store)
         self._quiet = False  # set while the worker moves a slider itself (playback)
         self._render_started = 0.0
         self._next_tick = 0.0

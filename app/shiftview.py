@@ -3,6 +3,8 @@
 The curves (three classes x 21 shifts through the model, with inpainting) take a second or more
 on a CPU, so a `CurveWorker` per tab computes them in the background for the latest request only;
 the render worker keeps answering the sliders meanwhile and draws the curves when they arrive.
+The workers share one `CurveStore`: curves any tab has computed, or is computing, are not
+computed again (every new tab opens on the same first frame).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import cv2
 import numpy as np
 import torch
 
+from app.lrucache import LruCache
 from app.threads import run_in_background_priority
 from pilotnet.preprocess import Roi, crop_resize, to_network_input
 from pilotnet.shift import (
@@ -36,6 +39,49 @@ class CurveRequest:
     key: tuple  # identifies the frame, ROI and method
     threshold: float | None  # None: the library's default (a fixed share of the ROI)
     dilation_px: int
+
+
+def _result_nbytes(res: ShiftTestResult | str) -> int:
+    if isinstance(res, str):
+        return len(res)
+    arrays = (res.shifts, res.class1, res.class2, res.whole, res.class1_mask, res.salient_mask)
+    return sum(a.nbytes for a in arrays) + res.mask_frame.nbytes
+
+
+class CurveStore:
+    """Shift-test results (or error messages) by request, shared by the tabs' `CurveWorker`s.
+
+    A worker `claim`s a request before computing it; a second worker asking for the same one
+    gets an event to wait on instead, so each request is computed once however many tabs ask.
+    """
+
+    def __init__(self, max_bytes: int = 128 * 10**6):  # about 40 results of 960x540 frames
+        self._results = LruCache(max_bytes)
+        self._lock = threading.Lock()
+        self._running: dict[CurveRequest, threading.Event] = {}
+
+    def get(self, req: CurveRequest) -> ShiftTestResult | str | None:
+        return self._results.get(req)
+
+    def claim(self, req: CurveRequest) -> threading.Event | None:
+        """None: the caller computes `req` and must `put` it; else an event that is set once the
+        result is there (already set when it is)."""
+        with self._lock:
+            if req in self._results:
+                done = threading.Event()
+                done.set()
+                return done
+            if req in self._running:
+                return self._running[req]
+            self._running[req] = threading.Event()
+            return None
+
+    def put(self, req: CurveRequest, res: ShiftTestResult | str) -> None:
+        with self._lock:
+            self._results.put(req, res, _result_nbytes(res))
+            done = self._running.pop(req, None)
+        if done is not None:
+            done.set()
 
 
 def class1_of(
@@ -98,25 +144,30 @@ DEBOUNCE_S = 1.0
 class CurveWorker:
     """Computes `shift_test` for the latest request in a background thread (own model copy)."""
 
-    def __init__(self, model: torch.nn.Module, on_done: Callable[[], None]):
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        on_done: Callable[[], None],
+        store: CurveStore | None = None,
+    ):
         self.model = copy.deepcopy(model).eval()
         self._on_done = on_done
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._closed = False
         self._pending: tuple[CurveRequest, np.ndarray, Roi, str] | None = None
-        self._results: dict[CurveRequest, ShiftTestResult | str] = {}
+        self.store = store or CurveStore()
+        self.computed = 0  # requests this worker computed itself (the rest came from the store)
         self._thread = threading.Thread(target=self._run, name="shift-curves", daemon=True)
         self._thread.start()
 
     def get(self, req: CurveRequest) -> ShiftTestResult | str | None:
         """The result (or an error message) for `req`, or None while it is being computed."""
-        with self._lock:
-            return self._results.get(req)
+        return self.store.get(req)
 
     def request(self, req: CurveRequest, frame: np.ndarray, roi: Roi, method: str) -> None:
         with self._lock:
-            if req in self._results or (self._pending and self._pending[0] == req):
+            if self.store.get(req) is not None or (self._pending and self._pending[0] == req):
                 return
             self._pending = (req, frame, roi, method)
         self._wake.set()
@@ -143,8 +194,16 @@ class CurveWorker:
             if job is None:
                 continue
             req, frame, roi, method = job
+            elsewhere = self.store.claim(req)
+            if elsewhere is not None:  # another tab has it, or is computing it: wait for that
+                while not elsewhere.wait(0.25):
+                    if self._closed:
+                        return
+                self._on_done()
+                continue
+            res: ShiftTestResult | str = "shift test failed: interrupted"
             try:
-                res: ShiftTestResult | str = shift_test(
+                res = shift_test(
                     self.model,
                     frame,
                     roi,
@@ -156,8 +215,7 @@ class CurveWorker:
             except Exception as e:  # shown in the panel instead of the plot
                 traceback.print_exc()
                 res = f"shift test failed: {type(e).__name__}: {e}"
-            with self._lock:
-                if len(self._results) > 32:  # a small cache: recent frames only
-                    self._results.clear()
-                self._results[req] = res
+            finally:  # whatever happened, tabs waiting on this request are released
+                self.store.put(req, res)
+                self.computed += 1
             self._on_done()

@@ -8,7 +8,8 @@ import numpy as np
 import torch
 from app_helpers import road_frames
 
-from app.shiftview import CurveRequest, CurveWorker, class1_of, shifted_test_image
+import app.shiftview
+from app.shiftview import CurveRequest, CurveStore, CurveWorker, class1_of, shifted_test_image
 from pilotnet.model import PilotNet
 from pilotnet.preprocess import Roi, crop_resize
 from pilotnet.shift import shift_region, translate
@@ -73,3 +74,60 @@ def test_curve_worker_answers_the_latest_request():
         assert res.class1.shape == res.shifts.shape == (21,) and done
     finally:
         worker.close()
+
+
+def _two_workers_on_one_request(monkeypatch, shift_test):
+    """Two tabs' workers, one store, the same request at once; returns (calls, results, dones)."""
+    calls = []
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        time.sleep(0.3)  # long enough for the second worker to find it running
+        return shift_test(*args, **kwargs)
+
+    monkeypatch.setattr(app.shiftview, "shift_test", counted)
+    monkeypatch.setattr(app.shiftview, "DEBOUNCE_S", 0.05)
+    torch.manual_seed(0)
+    model, frame, store = PilotNet(), road_frames(1)[0], CurveStore()
+    dones: list[list[int]] = [[], []]
+    workers = [CurveWorker(model, lambda k=k: dones[k].append(1), store) for k in range(2)]
+    try:
+        req = CurveRequest(("k",), None, 30)
+        for w in workers:
+            w.request(req, frame, ROI, "visualbackprop")
+        end = time.monotonic() + 60
+        while not all(dones) and time.monotonic() < end:
+            time.sleep(0.05)
+        return calls, [w.get(req) for w in workers], dones, [w.computed for w in workers]
+    finally:
+        for w in workers:
+            w.close()
+
+
+def test_tabs_asking_for_the_same_curves_at_once_compute_them_once(monkeypatch):
+    from pilotnet.shift import shift_test
+
+    calls, results, dones, computed = _two_workers_on_one_request(monkeypatch, shift_test)
+    assert len(calls) == 1 and sorted(computed) == [0, 1]
+    assert results[0] is results[1] and not isinstance(results[0], str)
+    assert dones[0] and dones[1]  # both tabs were told to draw them
+
+
+def test_a_failed_shift_test_releases_the_tab_waiting_for_it(monkeypatch):
+    def broken(*_args, **_kwargs):
+        raise RuntimeError("no inpainting today")
+
+    calls, results, dones, _ = _two_workers_on_one_request(monkeypatch, broken)
+    assert len(calls) == 1 and dones[0] and dones[1]
+    assert results[0] == results[1] == "shift test failed: RuntimeError: no inpainting today"
+
+
+def test_a_worker_closed_while_it_waits_for_another_tab_stops():
+    store, req = CurveStore(), CurveRequest(("k",), None, 30)
+    assert store.claim(req) is None  # another tab is computing it and never finishes
+    worker = CurveWorker(PilotNet(), lambda: None, store)
+    worker.request(req, road_frames(1)[0], ROI, "visualbackprop")
+    time.sleep(app.shiftview.DEBOUNCE_S + 0.3)  # now waiting on the other tab
+    worker.close()
+    worker._thread.join(timeout=2)
+    assert not worker._thread.is_alive()

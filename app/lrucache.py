@@ -1,4 +1,5 @@
-"""A byte-bounded, least-recently-used store of prepared monitor views, shared by every tab."""
+"""A byte-bounded, least-recently-used cache that threads share: the explorer's prepared frames
+and shift-test curves, which every tab may reuse."""
 
 from __future__ import annotations
 
@@ -8,10 +9,10 @@ from collections.abc import Hashable
 from typing import Any
 
 
-class FrameCache:
+class LruCache:
     """Values by key, evicting the least recently used once they hold more than `max_bytes`.
 
-    The explorer keeps each frame it has read, analysed and composed here, so one of the last
+    The explorer keeps each frame it has read, analysed and composed in one, so one of the last
     frames any tab prepared (scrubbing back over them, a second tab on the same stretch of a
     recording, a loop shorter than the budget) costs only its push. A sweep over more frames than
     the budget holds finds nothing: the oldest goes first. Safe to use from several threads:

@@ -1,4 +1,4 @@
-"""The frame cache: least recently used out first, bounded by bytes, safe across threads."""
+"""The explorer's cache: least recently used out first, bounded by bytes, safe across threads."""
 
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ import threading
 
 import pytest
 
-from app.framecache import FrameCache
+from app.lrucache import LruCache
 
 
 def test_the_least_recently_used_value_goes_first_once_the_budget_is_exceeded():
-    cache = FrameCache(max_bytes=30)
+    cache = LruCache(max_bytes=30)
     for k in "abc":
         cache.put(k, k.upper(), 10)
     assert cache.get("a") == "A"  # "a" is now the most recently used; "b" the least
@@ -22,7 +22,7 @@ def test_the_least_recently_used_value_goes_first_once_the_budget_is_exceeded():
 
 
 def test_a_large_value_evicts_as_many_as_it_needs():
-    cache = FrameCache(max_bytes=30)
+    cache = LruCache(max_bytes=30)
     for k in "abc":
         cache.put(k, k, 10)
     cache.put("big", "B", 25)  # 10 + 25 > 30: "a" and "b" go, then "c" too
@@ -31,19 +31,19 @@ def test_a_large_value_evicts_as_many_as_it_needs():
 
 
 def test_a_value_larger_than_the_budget_is_not_kept_and_zero_keeps_nothing():
-    cache = FrameCache(max_bytes=30)
+    cache = LruCache(max_bytes=30)
     cache.put("a", "A", 10)
     cache.put("huge", "H", 31)
     assert "huge" not in cache and cache.get("a") == "A"
-    off = FrameCache(max_bytes=0)
+    off = LruCache(max_bytes=0)
     off.put("a", "A", 1)
     assert off.get("a") is None and len(off) == 0 and off.nbytes == 0
     with pytest.raises(ValueError, match="max_bytes"):
-        FrameCache(max_bytes=-1)
+        LruCache(max_bytes=-1)
 
 
 def test_storing_a_key_again_replaces_it_and_counts_its_bytes_once():
-    cache = FrameCache(max_bytes=100)
+    cache = LruCache(max_bytes=100)
     cache.put("a", 1, 40)
     cache.put("a", 2, 30)
     assert cache.get("a") == 2 and cache.nbytes == 30 and len(cache) == 1
@@ -52,7 +52,7 @@ def test_storing_a_key_again_replaces_it_and_counts_its_bytes_once():
 
 
 def test_hits_and_misses_are_counted():
-    cache = FrameCache(max_bytes=100)
+    cache = LruCache(max_bytes=100)
     cache.put("a", 1, 1)
     cache.get("a"), cache.get("a"), cache.get("b")
     assert (cache.hits, cache.misses) == (2, 1)
@@ -61,7 +61,7 @@ def test_hits_and_misses_are_counted():
 def test_threads_putting_and_getting_at_once_keep_the_byte_count_exact():
     """Eight threads, switched every microsecond so that each step of a `put` (remove the old
     value, add the new one, evict) can be interleaved with another thread's."""
-    cache = FrameCache(max_bytes=1000)
+    cache = LruCache(max_bytes=1000)
     errors: list[str] = []
 
     def work(t: int) -> None:
