@@ -47,19 +47,24 @@ from pilotnet.preprocess import Roi
 if TYPE_CHECKING:
     from app.server import Explorer
 
-# During playback the 3D view follows at this rate: each 3D update costs the server ~20 ms and the
-# browser a software-WebGL redraw of the whole viewport.
+# During playback the 3D view follows at this rate: each 3D update costs the server ~20 ms and a
+# browser without a GPU ~0.4 s of CPU (see SCENE_SETTLE_S).
 SCENE_PLAYBACK_HZ = 1.0
 # The time text beside "Frame" follows at most this often while frames change quickly (playback,
 # scrubbing); the readout strip inside the monitor image is always current. Each markdown update
 # costs the browser a re-render and layout of the panel: four tabs scrubbing showed 3.7 images/s
 # each with the text on every frame and 5.6 without it.
 TEXT_HZ = 4.0
-# Quiet time after a new frame before the secondary panels (layers, shift test, 3D view) are
-# computed and pushed. Each pushed image costs the browser tens of milliseconds, so panels drawn
-# between the steps of someone stepping through frames (about 3 steps a second) delay the next
-# monitor image: at 0.3 s the step latency was 1.46x a bare viser app's, at 1.0 s 1.18x.
+# Quiet time after a new frame before the layers and shift-test panels are computed and pushed.
+# Panels drawn between the steps of someone stepping through frames (about 3 steps a second)
+# delay the next monitor image: at 0.3 s the step latency was 1.46x a bare viser app's, at 1.0 s
+# 1.18x (measured when the 3D view was updated with them).
 SETTLE_S = 0.6
+# The 3D view waits longer: in a browser without a GPU each update costs ~0.4 s of CPU (software
+# WebGL redraws the view several times over), against ~0.01 s for a panel image. Four tabs
+# scrubbing at once on two cores starve the browser, whose slider messages then come in bursts
+# with gaps of up to ~1.1 s; at 0.6 s the 3D view was updated in such gaps 3-13 times per 5 s.
+SCENE_SETTLE_S = 1.5
 MAX_PUSH_HZ = 40.0  # the browser shows ~30 images/s; more only builds a queue
 
 
@@ -636,7 +641,8 @@ class ClientSession(Controls):
         """The second worker: 3D view, layers and shift test for the latest paused state.
 
         It runs beside the monitor's worker, so a new frame is never held up by these panels;
-        after a frame change it first waits SETTLE_S for more input (the user may be scrubbing).
+        after a frame change it first waits SETTLE_S for more input (the user may be scrubbing),
+        and the 3D view, dear to draw without a GPU, waits until SCENE_SETTLE_S.
         """
         run_in_background_priority()
         last_key = None
@@ -663,8 +669,6 @@ class ClientSession(Controls):
                 return
             try:
                 self._flush_time_text()
-                if key != self._scene_key:
-                    self._update_scene(key, a, camera, driver)
                 layers_key = (key, s.layer_step)
                 if layers_key != self._layers_key:
                     layers = monitor.compose_layers(a, s.layer_step)
@@ -674,10 +678,19 @@ class ClientSession(Controls):
                     self.rendered.layers = layers
                     self._layers_key = layers_key
                 self._render_shift(s, key, a)
+                if key != self._scene_key and self._quiet_for(SCENE_SETTLE_S):
+                    self._update_scene(key, a, camera, driver)
             except Exception as e:  # a bug must not kill the tab's panels
                 traceback.print_exc()
                 self.rendered.error = f"{type(e).__name__}: {e}"
             last_key = key
+
+    def _quiet_for(self, seconds: float) -> bool:
+        """Whether no input comes until `seconds` after the last one; input that does come is
+        left for the panel worker's loop to take."""
+        with self._lock:
+            since = self._changed_at
+        return not self._panel_wake.wait(max(0.0, seconds - (time.monotonic() - since)))
 
     def _flush_time_text(self) -> None:
         """Show the time text that TEXT_HZ held back (under the lock: the monitor's worker may be

@@ -268,6 +268,29 @@ def test_the_layer_panel_is_drawn_for_paused_frames_only(browser, explorer, monk
     page.context.close()
 
 
+def test_the_3d_view_follows_a_frame_only_after_a_longer_quiet_than_the_panels(
+    browser, explorer, monkeypatch
+):
+    """Stepping a frame every second redraws the layer panel for each frame but leaves the 3D
+    view on the first; once the steps stop, the 3D view follows the last frame."""
+    import app.session
+
+    monkeypatch.setattr(app.session, "SETTLE_S", 0.3)
+    monkeypatch.setattr(app.session, "SCENE_SETTLE_S", 2.5)
+    page, session = open_tab(browser, explorer)
+    wait_for(lambda: session._scene_key is not None, what="the first frame's 3D view")
+    first = session._scene_key
+    handle = slider_handle(page, "Frame")
+    handle.focus()
+    for step in (1, 2, 3):
+        handle.press("ArrowRight")
+        wait_for(lambda s=step: session._layers_key[0][1] == s, what=f"frame {step}'s layers")
+        time.sleep(max(0.0, 1.0 - (time.monotonic() - session._changed_at)))
+        assert session._scene_key == first, "the 3D view followed a frame passed in a second"
+    wait_for(lambda: session._scene_key[1] == 3, timeout=10, what="the 3D view at frame 3")
+    page.context.close()
+
+
 def test_export_figure_downloads_a_png_that_decodes(browser, explorer):
     """ "Export figure" sends the monitor as a PNG named after recording, frame and method."""
     page, session = open_tab(browser, explorer)
