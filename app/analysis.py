@@ -14,9 +14,9 @@ from functools import cached_property
 import numpy as np
 import torch
 
+from pilotnet.explain.visualbackprop import VisualBackPropResult, visual_backprop
+from pilotnet.model.preprocess import Roi, crop_resize, mask_to_frame, roi_to_network_input
 from pilotnet.options import DEFAULT_METHOD
-from pilotnet.preprocess import Roi, crop_resize, mask_to_frame, roi_to_network_input
-from pilotnet.visualbackprop import VisualBackPropResult, visual_backprop
 
 
 @dataclass
@@ -76,7 +76,7 @@ class Analyzer:
         if method == DEFAULT_METHOD:
             mask = vbp.mask[0, 0].numpy()  # (66, 200)
         else:
-            from pilotnet.saliency import compute_saliency
+            from pilotnet.explain.saliency import compute_saliency
 
             mask = compute_saliency(self.model, x, method).mask[0, 0].detach().numpy()
         return FrameAnalysis(

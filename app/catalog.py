@@ -15,7 +15,7 @@ from pathlib import Path
 
 from pilotnet.atomic import write_atomically
 from pilotnet.errors import PilotNetError, RecordingError
-from pilotnet.preprocess import Roi
+from pilotnet.model.roi import Roi
 
 SIDECAR_SUFFIX = ".roi.json"
 
@@ -56,7 +56,7 @@ def find_recordings(paths: list[str | os.PathLike]) -> list[Path]:
 
 def describe(path: Path) -> RecordingInfo:
     """Open a log just long enough to read its size, duration, steering and ROI."""
-    from pilotnet.recordings import open_recording
+    from pilotnet.logs.reader import open_recording
 
     info = RecordingInfo(path=path, name=path.name)
     try:

@@ -7,8 +7,8 @@ from __future__ import annotations
 import viser
 
 from app import assets, monitor
+from pilotnet.explain.shift import DEFAULT_CLASS1_SHARE
 from pilotnet.options import DEFAULT_METHOD, METHODS
-from pilotnet.shift import DEFAULT_CLASS1_SHARE
 
 FIGURE_LABELS = {
     "Mask creation (Fig. 3)": "mask_creation",

@@ -24,7 +24,7 @@ from app.geometry import GroundCamera
 from app.monitor import FrameInfo
 from pilotnet.atomic import write_atomically
 from pilotnet.errors import PilotNetError
-from pilotnet.preprocess import Roi
+from pilotnet.model.roi import Roi
 
 Progress = Callable[[int, int], None]  # (done, total)
 FIGURE_KINDS = (
@@ -114,7 +114,7 @@ def export_video(
     progress: Progress | None = None,
 ) -> Path:
     """An MP4 (MPEG-4 Part 2, OpenCV's built-in encoder) of the monitor over frames start..end."""
-    from pilotnet.recordings import open_recording
+    from pilotnet.logs.reader import open_recording
 
     out = Path(out)
     _check_target(out, overwrite)
@@ -172,8 +172,8 @@ def export_analysed(
     topics: PREDICTED_TOPIC (JSON, 1/m), MASK_TOPIC (mono PNG, 66x200 mask) and SALIENT_TOPIC (the
     camera frame with the mask lit, JPEG). Corrupt frames are skipped and counted in the metadata.
     """
-    from pilotnet.recording_writer import RecordingWriter
-    from pilotnet.recordings import open_recording
+    from pilotnet.logs.reader import open_recording
+    from pilotnet.logs.writer import RecordingWriter
 
     out = Path(out)
     _check_target(out, overwrite)
@@ -246,8 +246,8 @@ def figure_bytes(
     kind: one of FIGURE_KINDS ("all" gives a zip of the four figures and the CSV). The shift test
     is run when no `shift_result` is passed; `shift` is the Class 1 shift the ROI panels show.
     """
-    from pilotnet import figures
-    from pilotnet.shift import shift_test
+    from pilotnet.explain import figures
+    from pilotnet.explain.shift import shift_test
 
     if kind not in FIGURE_KINDS:
         raise PilotNetError(f"figure must be one of {', '.join(FIGURE_KINDS)}, not {kind!r}")

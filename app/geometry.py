@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 # Steering in this project is the inverse turning radius 1/r in 1/m; positive turns left (the
-# convention of pilotnet.vehicle and of the drive logs written by pilotnet.recording_writer).
+# convention of pilotnet.logs.vehicle and of the drive logs written by pilotnet.logs.writer).
 RIGHT_IS_POSITIVE = False
 
 

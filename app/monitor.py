@@ -16,7 +16,7 @@ import numpy as np
 from app import draw
 from app.analysis import FrameAnalysis
 from app.geometry import RIGHT_IS_POSITIVE, GroundCamera, arc_points
-from pilotnet.preprocess import mask_to_frame
+from pilotnet.model.preprocess import mask_to_frame
 
 WIDTH = 960
 ROI_LINE_PX = 3  # drawn at display size; >= 2 px so the pure green survives JPEG

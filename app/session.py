@@ -42,7 +42,7 @@ from app.scene import RoadScene
 from app.shiftview import CurveRequest, CurveWorker, class1_of, predict_roi, shifted_test_image
 from app.threads import run_in_background_priority
 from pilotnet.errors import PilotNetError
-from pilotnet.preprocess import Roi
+from pilotnet.model.roi import Roi
 
 if TYPE_CHECKING:
     from app.server import Explorer
@@ -472,7 +472,7 @@ class ClientSession(Controls):
         info = self.explorer.catalog[idx]
         if info.error:
             raise PilotNetError(info.error)
-        from pilotnet.recordings import open_recording
+        from pilotnet.logs.reader import open_recording
 
         rec = open_recording(info.path)
         self._recordings[idx] = rec

@@ -21,8 +21,7 @@ import torch
 
 from app.lrucache import LruCache
 from app.threads import run_in_background_priority
-from pilotnet.preprocess import Roi, crop_resize, to_network_input
-from pilotnet.shift import (
+from pilotnet.explain.shift import (
     DEFAULT_SHIFTS,
     ShiftTestResult,
     salient_classes,
@@ -30,6 +29,7 @@ from pilotnet.shift import (
     shift_test,
     translate,
 )
+from pilotnet.model.preprocess import Roi, crop_resize, to_network_input
 
 
 @dataclass(frozen=True)

@@ -141,7 +141,7 @@ def frame_cost_ms(log: Path, model, n: int = 30) -> tuple[dict[str, float], list
     from app import monitor
     from app.analysis import Analyzer
     from app.geometry import GroundCamera
-    from pilotnet.recordings import open_recording
+    from pilotnet.logs.reader import open_recording
 
     threads, cv2_threads = torch.get_num_threads(), cv2.getNumThreads()
     torch.set_num_threads(1)  # as the explorer runs them
@@ -447,7 +447,7 @@ def main() -> int:
     from app_helpers import write_drive
     from playwright.sync_api import sync_playwright
 
-    from pilotnet.checkpoint import SHIPPED_MODEL, resolve_model
+    from pilotnet.model.checkpoint import SHIPPED_MODEL, resolve_model
 
     spec = args.model or (None if SHIPPED_MODEL.exists() else "untrained")
     model, label = resolve_model(spec)

@@ -43,7 +43,7 @@ def generate(
     import cv2
 
     from pilotnet import RecordingWriter, open_recording
-    from pilotnet.preprocess import Roi
+    from pilotnet.model.roi import Roi
 
     with open_recording(CLIP) as clip:
         rgb = clip[100].image  # 640x360, a real highway frame
@@ -77,7 +77,7 @@ def measure(path: Path, n_random: int, n_seq: int, n_baseline: int) -> dict:
     """Runs in a fresh process so that memory and timings are the reader's own."""
     from mcap.reader import make_reader
 
-    from pilotnet.recordings import open_recording
+    from pilotnet.logs.reader import open_recording
 
     base_rss = current_rss_mb()
     out: dict = {"rss_after_imports_mb": base_rss}
@@ -99,7 +99,7 @@ def measure(path: Path, n_random: int, n_seq: int, n_baseline: int) -> dict:
         float(np.percentile(times, 95) * 1e3),
     ]
     # Decode alone, for the share of the cost that is JPEG.
-    from pilotnet.recordings import decode_compressed
+    from pilotnet.logs.images import decode_compressed
 
     _, msg = rec._log.message(rec.topics[rec.camera_topic], 0)
     data = bytes(msg.data)

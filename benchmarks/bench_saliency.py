@@ -19,7 +19,7 @@ import torch
 from torch import nn
 
 from pilotnet import PilotNet, visual_backprop
-from pilotnet.visualbackprop import conv_relu_layers, normalize_per_image
+from pilotnet.explain.visualbackprop import conv_relu_layers, normalize_per_image
 
 
 def convtranspose_vbp(model: nn.Module, x: torch.Tensor) -> torch.Tensor:
@@ -80,7 +80,7 @@ def methods(model: nn.Module) -> dict[str, Callable[[torch.Tensor], object]]:
         "forward + VBP, ConvTranspose2d chain": lambda x: convtranspose_vbp(model, x),
     }
     try:
-        from pilotnet.saliency import compute_saliency
+        from pilotnet.explain.saliency import compute_saliency
 
         for name, label in [
             ("gradient", "input-gradient saliency"),

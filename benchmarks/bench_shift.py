@@ -18,9 +18,9 @@ import cv2
 import numpy as np
 import torch
 
-from pilotnet.model import PilotNet
-from pilotnet.preprocess import Roi, to_network_input
-from pilotnet.shift import DEFAULT_SHIFTS, shift_test
+from pilotnet.explain.shift import DEFAULT_SHIFTS, shift_test
+from pilotnet.model.network import PilotNet
+from pilotnet.model.preprocess import Roi, to_network_input
 
 DEMO = Path(__file__).resolve().parents[1] / "static" / "demo_road.jpg"
 

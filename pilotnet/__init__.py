@@ -6,57 +6,49 @@ torch, and `import pilotnet` stays cheap.
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING
 
+from pilotnet._lazy import lazy_exports
+
 _EXPORTS = {
-    "load_model": "pilotnet.checkpoint",
-    "save_checkpoint": "pilotnet.checkpoint",
+    "load_model": "pilotnet.model.checkpoint",
+    "save_checkpoint": "pilotnet.model.checkpoint",
     "CheckpointError": "pilotnet.errors",
     "PilotNetError": "pilotnet.errors",
     "RecordingError": "pilotnet.errors",
-    "PilotNet": "pilotnet.model",
-    "PilotNetConfig": "pilotnet.model",
-    "count_parameters": "pilotnet.model",
-    "Roi": "pilotnet.preprocess",
-    "to_network_input": "pilotnet.preprocess",
-    "RecordingWriter": "pilotnet.recording_writer",
-    "CorruptFrameError": "pilotnet.recordings",
-    "Frame": "pilotnet.recordings",
-    "Recording": "pilotnet.recordings",
-    "open_recording": "pilotnet.recordings",
-    "METHODS": "pilotnet.saliency",
-    "SaliencyResult": "pilotnet.saliency",
-    "compute_saliency": "pilotnet.saliency",
-    "ShiftTestResult": "pilotnet.shift",
-    "shift_test": "pilotnet.shift",
-    "VisualBackPropResult": "pilotnet.visualbackprop",
-    "visual_backprop": "pilotnet.visualbackprop",
+    "PilotNet": "pilotnet.model.network",
+    "PilotNetConfig": "pilotnet.model.network",
+    "count_parameters": "pilotnet.model.network",
+    "Roi": "pilotnet.model.roi",
+    "to_network_input": "pilotnet.model.preprocess",
+    "RecordingWriter": "pilotnet.logs.writer",
+    "CorruptFrameError": "pilotnet.logs.reader",
+    "Frame": "pilotnet.logs.reader",
+    "Recording": "pilotnet.logs.reader",
+    "open_recording": "pilotnet.logs.reader",
+    "METHODS": "pilotnet.explain.saliency",
+    "SaliencyResult": "pilotnet.explain.saliency",
+    "compute_saliency": "pilotnet.explain.saliency",
+    "ShiftTestResult": "pilotnet.explain.shift",
+    "shift_test": "pilotnet.explain.shift",
+    "VisualBackPropResult": "pilotnet.explain.visualbackprop",
+    "visual_backprop": "pilotnet.explain.visualbackprop",
 }
 
 if TYPE_CHECKING:
-    from pilotnet.checkpoint import load_model, save_checkpoint
     from pilotnet.errors import CheckpointError, PilotNetError, RecordingError
-    from pilotnet.model import PilotNet, PilotNetConfig, count_parameters
-    from pilotnet.preprocess import Roi, to_network_input
-    from pilotnet.recording_writer import RecordingWriter
-    from pilotnet.recordings import CorruptFrameError, Frame, Recording, open_recording
-    from pilotnet.saliency import METHODS, SaliencyResult, compute_saliency
-    from pilotnet.shift import ShiftTestResult, shift_test
-    from pilotnet.visualbackprop import VisualBackPropResult, visual_backprop
+    from pilotnet.explain.saliency import METHODS, SaliencyResult, compute_saliency
+    from pilotnet.explain.shift import ShiftTestResult, shift_test
+    from pilotnet.explain.visualbackprop import VisualBackPropResult, visual_backprop
+    from pilotnet.logs.reader import CorruptFrameError, Frame, Recording, open_recording
+    from pilotnet.logs.writer import RecordingWriter
+    from pilotnet.model.checkpoint import load_model, save_checkpoint
+    from pilotnet.model.network import PilotNet, PilotNetConfig, count_parameters
+    from pilotnet.model.preprocess import to_network_input
+    from pilotnet.model.roi import Roi
 
 
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        value = getattr(importlib.import_module(_EXPORTS[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'pilotnet' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(list(globals()) + list(_EXPORTS))
-
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())
 
 __all__ = [
     "CheckpointError",

@@ -4,15 +4,15 @@ them from here, so each value is written once."""
 
 from __future__ import annotations
 
-# pilotnet.checkpoint: the --model value for a seeded random PilotNet (try the tools, no model).
+# pilotnet.model.checkpoint: the --model value for a seeded random PilotNet (try the tools, no model).
 UNTRAINED = "untrained"
 UNTRAINED_SEED = 0
 
-# pilotnet.saliency
+# pilotnet.explain.saliency
 METHODS = ("visualbackprop", "gradient", "gradcam", "integrated_gradients")
 DEFAULT_METHOD = "visualbackprop"
 
-# pilotnet.shift
+# pilotnet.explain.shift
 FILLS = ("inpaint", "original", "black")
 AXES = ("x", "y")
 DEFAULT_CLASS1_SHARE = 0.25  # share of the ROI that the default threshold makes Class 1

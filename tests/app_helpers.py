@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import torch
 
-from pilotnet.model import PilotNet
-from pilotnet.preprocess import Roi
-from pilotnet.recording_writer import RecordingWriter
+from pilotnet.logs.writer import RecordingWriter
+from pilotnet.model.network import PilotNet
+from pilotnet.model.roi import Roi
 
 DEMO_ROAD = Path(__file__).resolve().parents[1] / "static" / "demo_road.jpg"
 
@@ -42,7 +42,7 @@ def sensitive_model(seed: int = 0) -> PilotNet:
     last layer is scaled by 1e4 and its bias set so the first road frame gives 0: image changes
     then move the steering readout in its printed digits while it stays near straight ahead.
     """
-    from pilotnet.preprocess import to_network_input
+    from pilotnet.model.preprocess import to_network_input
 
     torch.manual_seed(seed)
     model = PilotNet().eval()

@@ -55,9 +55,9 @@ def write_text(path: Path, text: str, overwrite: bool) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pilotnet import evaluate as ev
-    from pilotnet.checkpoint import load_model
     from pilotnet.commands.train import find_recordings
+    from pilotnet.model.checkpoint import load_model
+    from pilotnet.training import evaluate as ev
 
     if not args.recordings and not args.closed_loop:
         raise PilotNetError("nothing to evaluate: give recordings and/or --closed-loop")
@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     }
 
     if args.recordings:
-        from pilotnet.recordings import open_recording
+        from pilotnet.logs.reader import open_recording
 
         recs = [open_recording(p) for p in find_recordings(args.recordings)]
         try:
@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
             for r in recs:
                 r.close()
     if args.closed_loop:
-        from pilotnet.roadworld import closed_loop
+        from pilotnet.training.simdrives import closed_loop
 
         results["closed_loop"] = closed_loop(
             model,

@@ -75,11 +75,11 @@ def _progress(desc: str):
 def run(args: argparse.Namespace) -> int:
     from app import export
     from app.analysis import Analyzer
-    from pilotnet.recordings import open_recording
+    from pilotnet.logs.reader import open_recording
 
     if args.method not in METHODS:
         raise PilotNetError(f"--method must be one of {', '.join(METHODS)}, not {args.method!r}")
-    from pilotnet.checkpoint import resolve_model  # torch: only once the command runs
+    from pilotnet.model.checkpoint import resolve_model  # torch: only once the command runs
 
     model, _label = resolve_model(args.model)
     log = Path(args.recording)
@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
                 export.write_atomic(target, export.png_bytes(img), args.overwrite)
                 print(target)
                 return 0
-            from pilotnet.figures import report_figures
+            from pilotnet.explain.figures import report_figures
 
             frame = rec[args.frame].image
         folder = out or Path(

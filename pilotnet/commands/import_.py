@@ -80,8 +80,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pilotnet import importers
-    from pilotnet.preprocess import Roi
+    from pilotnet.logs import importers
+    from pilotnet.model.roi import Roi
 
     src = getattr(args, "folder", None) or args.video
     out = Path(args.out) if args.out else _default_out(src)

@@ -26,7 +26,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pilotnet.recordings import RecordingWarning, open_recording
+    from pilotnet.logs.reader import RecordingWarning, open_recording
 
     with warnings.catch_warnings():
         # Warnings (truncation, ...) are part of the report below, not noise on stderr.

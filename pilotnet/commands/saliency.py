@@ -86,8 +86,8 @@ def read_image(path: Path) -> np.ndarray:
 def run(args: argparse.Namespace) -> int:
     frame = read_image(args.image)
     h, w = frame.shape[:2]
-    from pilotnet.checkpoint import resolve_model  # torch: only once the command runs
-    from pilotnet.preprocess import Roi
+    from pilotnet.model.checkpoint import resolve_model  # torch: only once the command runs
+    from pilotnet.model.roi import Roi
 
     model, _label = resolve_model(args.model)
     roi = None
@@ -100,7 +100,10 @@ def run(args: argparse.Namespace) -> int:
         raise PilotNetError(f"{args.image}: --max-shift must be >= 0 and --step >= 1")
     if not 0 < args.class1_share < 1:
         raise PilotNetError(f"{args.image}: --class1-share must be between 0 and 1")
-    from pilotnet.figures import parse_formats, report_figures  # matplotlib only when needed
+    from pilotnet.explain.figures import (  # matplotlib only when needed
+        parse_formats,
+        report_figures,
+    )
 
     try:
         formats = parse_formats(args.format)
@@ -135,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
         f"Class 1 slope {f.class1_rel:.3f}x, Class 2 slope {f.class2_rel:.3f}x the whole image's"
     )
     if args.compare:
-        from pilotnet.shift import compare_methods, fidelity_table
+        from pilotnet.explain.shift import compare_methods, fidelity_table
 
         others = [m for m in METHODS if m != r.method]
         results = {r.method: r}

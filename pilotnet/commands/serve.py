@@ -74,7 +74,7 @@ def serve(
     cache_mb: int = 512,
 ) -> int:
     """Run the explorer until interrupted; the lead's `pilotnet demo` calls this too."""
-    from pilotnet.checkpoint import resolve_model  # torch: only once the command runs
+    from pilotnet.model.checkpoint import resolve_model  # torch: only once the command runs
 
     m, label = resolve_model(model)
     from app.server import Explorer  # viser is imported by the app only, never by pilotnet/

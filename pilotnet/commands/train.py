@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from pilotnet.errors import PilotNetError
-from pilotnet.preprocess import Roi
+from pilotnet.model.roi import Roi
 
 
 def register(subparsers) -> None:
@@ -104,12 +104,12 @@ def parse_side_cameras(items: list[str]) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pilotnet import train as training
+    from pilotnet.training import train as training
 
     if args.ship:
         if args.recordings:
             raise PilotNetError("--ship builds its own drives; give no recordings")
-        from pilotnet.shipped import rebuild_shipped
+        from pilotnet.training.shipped import rebuild_shipped
 
         rebuild_shipped(out=args.out, steps=args.steps, seed=args.seed, progress=not args.quiet)
         return 0
@@ -160,9 +160,15 @@ def load_training_data(args: argparse.Namespace):
     """(train SampleSet, validation SampleSet, ROI, provenance) from the command's arguments."""
     import math as _math
 
-    from pilotnet.augment import AugmentRange
-    from pilotnet.dataset import camera_of, concat, curve_weights, recording_samples, split_by_group
-    from pilotnet.recordings import open_recording
+    from pilotnet.logs.reader import open_recording
+    from pilotnet.training.augment import AugmentRange
+    from pilotnet.training.samples import (
+        camera_of,
+        concat,
+        curve_weights,
+        recording_samples,
+        split_by_group,
+    )
 
     paths = find_recordings(args.recordings)
     val_paths = find_recordings(args.val) if args.val else []

@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from pilotnet.preprocess import INPUT_HEIGHT, INPUT_WIDTH, Roi
+from pilotnet.model.preprocess import INPUT_HEIGHT, INPUT_WIDTH, Roi
 
 
 @dataclass(frozen=True)

@@ -56,9 +56,6 @@ class Driver:
         self._pending = deque([curvature] * len(self._pending))
         self.curvature = curvature
 
-    def target_offset(self) -> float:
-        return self._wander
-
     def _ou(self, x: float, tau: float, std: float) -> float:
         a = math.exp(-self.dt / tau)
         return a * x + math.sqrt(1 - a * a) * std * float(self.rng.standard_normal())

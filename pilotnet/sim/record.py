@@ -113,8 +113,8 @@ def record(
     progress: bool = False,
 ) -> Path:
     """Generate a drive and write it to `out` (MCAP, atomically); returns the path."""
-    from pilotnet.recording_writer import RecordingWriter
-    from pilotnet.vehicle import CameraCalibration, Vehicle
+    from pilotnet.logs.vehicle import CameraCalibration, Vehicle
+    from pilotnet.logs.writer import RecordingWriter
 
     out = Path(out)
     if seconds <= 0 or fps <= 0:

@@ -59,9 +59,6 @@ class RoadStyle:
     def left_edge(self) -> float:
         return self.lane_width / 2 + self.lanes_left * self.lane_width + self.shoulder_m
 
-    def lane_centres(self) -> list[float]:
-        return [k * self.lane_width for k in range(-self.lanes_right, self.lanes_left + 1)]
-
 
 @dataclass(frozen=True)
 class Lighting:

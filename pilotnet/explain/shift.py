@@ -1,0 +1,468 @@
+"""The paper's shift test: move only the salient pixels (Class 1), only the rest (Class 2), or all.
+
+Bojarski et al. 2017 ("Explaining How a Deep Neural Network Trained with End-to-End Learning
+Steers a Car", Analysis section). Everything here works on the camera frame, in frame pixels:
+
+1. Saliency: a mask over the ROI (any method of `pilotnet.explain.saliency`), mapped onto the frame.
+2. Salient pixels: mask above `threshold`. The paper does not give its threshold. By default the
+   threshold is chosen so that Class 1 (the salient pixels after dilation) covers `class1_share`
+   = 25% of the ROI. A fixed share, not a fixed value, because min-max normalised masks differ in
+   spread between frames and a lot between methods (VisualBackProp's product of five layers is far
+   peakier than a gradient map). And a share of Class 1 rather than of the salient pixels before
+   dilation, because scattered salient pixels (gradient maps) dilate into a much larger Class 1
+   than compact ones: with 5% of the ROI salient before dilation, on the demo frame Class 1 covers
+   25% of the ROI for VisualBackProp but 54% for the input gradient, and a bigger Class 1 moves
+   the steering more whatever its quality. With a fixed Class 1 budget every frame and method is
+   scored on where its regions are, not on how big they are. Where values tie, the share is met
+   as closely as the ties allow (a binary label mask: all of its salient pixels). Alternatives: `salient_share` (a share
+   before dilation, the paper's order of operations) or a fixed `threshold` on the [0, 1] mask.
+3. Class 1: the salient pixels dilated by a disk of radius `dilation_px` frame pixels (paper: 30);
+   Class 2: every other pixel of the frame.
+4. Translating a class by d pixels along x (or y) moves its pixels as a layer. Class 1 is the
+   foreground: when it moves it is drawn over Class 2; when Class 2 moves, Class 1 stays on top,
+   unchanged. So Class 2 pixels that the moved objects do not land on keep their exact values when
+   Class 1 moves, and every Class 1 pixel keeps its value when Class 2 moves.
+5. Uncovered pixels (where the moved class was and nothing lands, and the strip a shift brings in
+   from beyond the frame edge) are filled by `fill`: "inpaint" (default, OpenCV Telea inpainting
+   of exactly those pixels from the pixels around them, radius 3, restricted to the ROI that the
+   network sees), "original" (the pixel the frame had there before the shift, which leaves a ghost
+   of a moved object), or "black". Inpainting is the default because the ghost biases the test:
+   on a planted model that steers by one object's centroid (tests/test_shift.py), every method
+   scores class1_rel = 1.00 with "inpaint" or "black" but 0.91 with "original".
+6. Every shifted frame goes through the same preprocessing as inference, and all of them (three
+   curves x all shifts) are run through the model in one batch.
+
+Fidelity score: the least-squares slope of each curve over the shifts, relative to the whole-image
+slope: `class1_rel = slope_class1 / slope_whole`, `class2_rel = slope_class2 / slope_whole`. The
+paper's claim is class1_rel near 1 (the salient objects alone steer as much as the whole image) and
+class2_rel near 0. Both are NaN when the whole-image slope is exactly zero (nothing to compare).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+
+from pilotnet.explain.saliency import DEFAULT_METHOD, compute_saliency
+from pilotnet.model.preprocess import (
+    INPUT_HEIGHT,
+    INPUT_WIDTH,
+    Roi,
+    crop_resize,
+    mask_to_frame,
+    roi_to_network_input,
+    to_network_input,
+)
+from pilotnet.options import AXES, DEFAULT_CLASS1_SHARE, DEFAULT_DILATION_PX, FILLS
+
+CURVES = ("class1", "class2", "whole")
+DEFAULT_SHIFTS = range(-40, 41, 4)
+INPAINT_RADIUS = 3  # Telea neighbourhood in pixels: enough for slivers a few pixels wide
+
+
+@dataclass(frozen=True)
+class Fidelity:
+    """Slopes of the three curves (output units per frame pixel) and the two relative scores."""
+
+    class1_rel: float  # slope_class1 / slope_whole: the paper expects about 1
+    class2_rel: float  # slope_class2 / slope_whole: the paper expects about 0
+    slope_class1: float
+    slope_class2: float
+    slope_whole: float
+
+
+@dataclass(frozen=True)
+class SalientClasses:
+    """Class 1 of a frame: salient pixels before dilation (`salient`) and after (`class1`)."""
+
+    salient: np.ndarray  # bool (H, W): mask above the threshold
+    class1: np.ndarray  # bool (H, W): `salient` dilated by `dilation_px`; Class 2 is ~class1
+    threshold: float  # the mask value used
+
+
+@dataclass
+class ShiftTestResult:
+    """Steering at each shift for Class 1, Class 2 and the whole image, with what produced it."""
+
+    shifts: np.ndarray  # (N,) int, frame pixels along `axis`
+    class1: np.ndarray  # (N,) output when only Class 1 is shifted
+    class2: np.ndarray  # (N,) output when only Class 2 is shifted
+    whole: np.ndarray  # (N,) output when the whole frame is shifted
+    fidelity: Fidelity
+    class1_mask: np.ndarray  # bool (H, W) frame: Class 1 (dilated)
+    salient_mask: np.ndarray  # bool (H, W) frame: salient pixels before dilation
+    mask_frame: np.ndarray  # float (H, W) saliency mask over the frame, 0 outside the ROI
+    threshold: float
+    output: float  # the model's output on the unshifted frame
+    roi: Roi
+    method: str
+    axis: str
+    fill: str
+    dilation_px: int
+
+
+def resolve_roi(model: nn.Module, roi: Roi | None) -> Roi:
+    """The ROI to use: the argument, else the checkpoint's (`model.roi`), else the default ROI."""
+    if roi is not None:
+        return roi
+    return getattr(model, "roi", None) or Roi()
+
+
+def disk(radius: int) -> np.ndarray:
+    """uint8 (2r+1, 2r+1) structuring element: the pixels within Euclidean distance r of the centre."""
+    yy, xx = np.mgrid[-radius : radius + 1, -radius : radius + 1]
+    return (xx * xx + yy * yy <= radius * radius).astype(np.uint8)
+
+
+def share_threshold(values: np.ndarray, share: float, name: str = "share") -> float:
+    """The value that leaves `share` of `values` strictly above it (fewer when values tie)."""
+    if not 0 < share < 1:
+        raise ValueError(f"{name} must be between 0 and 1, not {share}")
+    return float(np.quantile(values, 1.0 - share))
+
+
+def salient_classes(
+    mask_frame: np.ndarray,
+    roi_box: tuple[int, int, int, int] | None = None,
+    threshold: float | None = None,
+    salient_share: float | None = None,
+    dilation_px: int = DEFAULT_DILATION_PX,
+    class1_share: float = DEFAULT_CLASS1_SHARE,
+) -> SalientClasses:
+    """Split a frame by its saliency mask: salient = mask > threshold inside the ROI, then dilate.
+
+    The threshold is `threshold` if given; else the one that makes `salient_share` of the ROI
+    salient (before dilation) if given; else the one that makes Class 1 (after dilation) cover
+    `class1_share` of the ROI. Dilating the salient set by a disk is the same as thresholding the
+    mask's grey-level dilation (its maximum over the disk), so that last threshold is one quantile.
+    """
+    if dilation_px < 0:
+        raise ValueError(f"dilation_px must be >= 0, not {dilation_px}")
+    h, w = mask_frame.shape
+    x0, y0, x1, y1 = roi_box if roi_box is not None else (0, 0, w, h)
+    # Only ROI pixels can be salient: everything else is below any threshold.
+    in_roi = np.full((h, w), -np.inf, np.float32)
+    in_roi[y0:y1, x0:x1] = mask_frame[y0:y1, x0:x1]
+    grown = in_roi
+    if dilation_px > 0:
+        grown = cv2.dilate(in_roi, disk(int(dilation_px)))  # (H, W): max of the mask over the disk
+    if threshold is not None:
+        thr, basis = float(threshold), None
+    elif salient_share is not None:
+        basis = in_roi[y0:y1, x0:x1]
+        thr = share_threshold(basis, salient_share, "salient_share")
+    else:
+        basis = grown[y0:y1, x0:x1]
+        thr = share_threshold(basis, class1_share, "class1_share")
+    strict = True
+    if basis is not None:
+        # The quantile can fall inside a run of equal values (the plateaus of a grey dilation, a
+        # binary label mask): take the side of the tie that lands closer to the share, and when
+        # nothing lies above it, all the tied top pixels rather than none of them.
+        above, at_least = int((basis > thr).sum()), int((basis >= thr).sum())
+        target = (salient_share if salient_share is not None else class1_share) * basis.size
+        if above == 0 and thr > basis.min():
+            strict = False
+        elif abs(at_least - target) < abs(above - target):
+            strict = False
+    salient = in_roi > thr if strict else in_roi >= thr
+    class1 = grown > thr if strict else grown >= thr
+    return SalientClasses(salient, class1, thr)
+
+
+def translate(arr: np.ndarray, d: int, axis: str = "x") -> tuple[np.ndarray, np.ndarray]:
+    """`out[p] = arr[p - d]` along x (columns) or y (rows), and where that source lies in the frame."""
+    if axis not in AXES:
+        raise ValueError(f"axis must be one of {AXES}, not {axis!r}")
+    ax = 1 if axis == "x" else 0
+    n = arr.shape[ax]
+    out = np.zeros_like(arr)
+    valid = np.zeros(arr.shape[:2], bool)
+    d = int(d)
+    if abs(d) < n:
+        src = slice(max(0, -d), n - max(0, d))
+        dst = slice(max(0, d), n - max(0, -d))
+        if ax == 1:
+            out[:, dst] = arr[:, src]
+            valid[:, dst] = True
+        else:
+            out[dst] = arr[src]
+            valid[dst] = True
+    return out, valid
+
+
+def _masked_copy(src: np.ndarray, where: np.ndarray, dst: np.ndarray) -> None:
+    """dst[where] = src[where] in place, for (H, W, 3) uint8 images and a bool (H, W) mask.
+
+    OpenCV's masked copy is about 100x faster here than numpy's boolean indexing or
+    `copyto(where=...)` with a broadcast mask, and this runs six times per shifted frame.
+    """
+    cv2.copyTo(np.ascontiguousarray(src), where.view(np.uint8), dst)
+
+
+def _inpaint_groups(
+    composed: np.ndarray, holes: np.ndarray, out: np.ndarray, origin: tuple[int, int]
+) -> None:
+    """Inpaint `holes` (bool, a window of the frame at `origin`) into `out`, group by group.
+
+    Telea reads only pixels within its radius of a hole, so holes more than two radii apart do
+    not influence each other: each group (holes joined after growing by radius + 1) is inpainted
+    in its own bounding box plus that margin. Same pixels as one call on the window, but OpenCV's
+    cost follows the image it is given, and the slivers a shift uncovers are small.
+    """
+    if not holes.any():
+        return
+    m = INPAINT_RADIUS + 1
+    grown = cv2.dilate(holes.view(np.uint8), np.ones((2 * m + 1, 2 * m + 1), np.uint8))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(grown, connectivity=8)
+    ox, oy = origin
+    for i in range(1, n):
+        bx, by, bw, bh = stats[i, :4]  # the grown group's box: the holes plus m pixels of context
+        sl = (slice(oy + by, oy + by + bh), slice(ox + bx, ox + bx + bw))
+        group = (labels[by : by + bh, bx : bx + bw] == i) & holes[by : by + bh, bx : bx + bw]
+        filled = cv2.inpaint(
+            np.ascontiguousarray(composed[sl]),
+            group.view(np.uint8),
+            INPAINT_RADIUS,
+            cv2.INPAINT_TELEA,
+        )
+        tile = np.ascontiguousarray(out[sl])
+        _masked_copy(filled, group, tile)
+        out[sl] = tile
+
+
+def fill_holes(
+    composed: np.ndarray,
+    holes: np.ndarray,
+    original: np.ndarray,
+    fill: str,
+    window: tuple[int, int, int, int] | None = None,
+) -> np.ndarray:
+    """Fill the uncovered pixels of a shifted frame (see the module docstring for the three fills)."""
+    out = composed.copy()
+    if fill == "original":
+        _masked_copy(original, holes, out)
+    elif fill == "black":
+        pass  # `composed` is zero in the holes
+    elif fill == "inpaint":
+        _masked_copy(original, holes, out)  # outside the window; inside, inpainted below
+        h, w = holes.shape
+        x0, y0, x1, y1 = window if window is not None else (0, 0, w, h)
+        m = INPAINT_RADIUS + 1  # context around the window so its border is inpainted from outside
+        x0, y0, x1, y1 = max(0, x0 - m), max(0, y0 - m), min(w, x1 + m), min(h, y1 + m)
+        _inpaint_groups(composed, holes[y0:y1, x0:x1], out, (x0, y0))
+    else:
+        raise ValueError(f"fill must be one of {FILLS}, not {fill!r}")
+    return out
+
+
+def shift_region(
+    image: np.ndarray,
+    moving: np.ndarray,
+    d: int,
+    axis: str = "x",
+    fill: str = "inpaint",
+    moving_on_top: bool = True,
+    window: tuple[int, int, int, int] | None = None,
+) -> np.ndarray:
+    """Translate the pixels of `moving` (bool HxW) by d, keep the rest in place, fill what is uncovered.
+
+    `moving_on_top`: the moved pixels cover the fixed ones where they land (how Class 1 moves over
+    Class 2); False keeps every fixed pixel and shows the moved ones only elsewhere (how Class 2
+    moves behind Class 1). `window` (x0, y0, x1, y1) limits inpainting to the part that is used.
+    """
+    moved, src_in_frame = translate(image, d, axis)  # (H, W, 3)
+    moved_mask, _ = translate(moving, d, axis)
+    lands = moved_mask & src_in_frame  # where a moved pixel arrives
+    fixed = ~moving
+    image = np.ascontiguousarray(image)
+    composed = np.zeros_like(image)
+    layers = [(fixed, image), (lands, moved)] if moving_on_top else [(lands, moved), (fixed, image)]
+    for where, src in layers:  # bottom layer first
+        _masked_copy(src, where, composed)
+    holes = ~(lands | fixed)
+    return fill_holes(composed, holes, image, fill, window)
+
+
+def shifted_images(
+    image: np.ndarray,
+    class1: np.ndarray,
+    d: int,
+    axis: str = "x",
+    fill: str = "inpaint",
+    window: tuple[int, int, int, int] | None = None,
+) -> dict[str, np.ndarray]:
+    """The three test frames for one shift d: only Class 1, only Class 2, or the whole frame moved."""
+    return {
+        "class1": shift_region(image, class1, d, axis, fill, True, window),
+        "class2": shift_region(image, ~class1, d, axis, fill, False, window),
+        "whole": shift_region(image, np.ones_like(class1), d, axis, fill, True, window),
+    }
+
+
+def slope(xs: np.ndarray, ys: np.ndarray) -> float:
+    """Least-squares slope of ys against xs (NaN with fewer than two distinct xs)."""
+    xs, ys = np.asarray(xs, float), np.asarray(ys, float)
+    if len(np.unique(xs)) < 2:
+        return math.nan
+    xc = xs - xs.mean()
+    return float((xc * (ys - ys.mean())).sum() / (xc * xc).sum())
+
+
+def fidelity(
+    shifts: np.ndarray, class1: np.ndarray, class2: np.ndarray, whole: np.ndarray
+) -> Fidelity:
+    """Slopes of the three curves and the Class 1 / Class 2 slopes relative to the whole image's."""
+    s1, s2, sw = slope(shifts, class1), slope(shifts, class2), slope(shifts, whole)
+    ok = math.isfinite(sw) and sw != 0.0
+    return Fidelity(s1 / sw if ok else math.nan, s2 / sw if ok else math.nan, s1, s2, sw)
+
+
+def _work_window(
+    box: tuple[int, int, int, int], shape: tuple[int, int], max_shift: int, axis: str
+) -> tuple[int, int, int, int]:
+    """The ROI grown by the largest shift along the axis and the inpainting context, in the frame."""
+    h, w = shape
+    x0, y0, x1, y1 = box
+    m = INPAINT_RADIUS + 1
+    gx, gy = (max_shift + m, m) if axis == "x" else (m, max_shift + m)
+    return max(0, x0 - gx), max(0, y0 - gy), min(w, x1 + gx), min(h, y1 + gy)
+
+
+def _given_mask(mask: np.ndarray, roi: Roi, w: int, h: int) -> np.ndarray:
+    """A caller's saliency map as float (H, W) over the frame, zero outside the ROI."""
+    m = np.asarray(mask, np.float32)
+    if m.shape == (h, w):
+        out = np.zeros((h, w), np.float32)
+        x0, y0, x1, y1 = roi.pixels(w, h)
+        out[y0:y1, x0:x1] = m[y0:y1, x0:x1]
+        return out
+    if m.shape == (INPUT_HEIGHT, INPUT_WIDTH):
+        return mask_to_frame(m, roi, w, h)
+    raise ValueError(f"mask must be ({h}, {w}) or ({INPUT_HEIGHT}, {INPUT_WIDTH}), not {m.shape}")
+
+
+def _check_frame(image: np.ndarray) -> None:
+    if not (isinstance(image, np.ndarray) and image.ndim == 3 and image.shape[2] == 3):
+        raise ValueError(
+            f"expected a uint8 (H, W, 3) RGB frame, got {getattr(image, 'shape', image)}"
+        )
+    if image.dtype != np.uint8:
+        raise ValueError(f"expected a uint8 (H, W, 3) RGB frame, got dtype {image.dtype}")
+
+
+def shift_test(
+    model: nn.Module,
+    image: np.ndarray,
+    roi: Roi | None = None,
+    shifts: Iterable[int] = DEFAULT_SHIFTS,
+    threshold: float | None = None,
+    salient_share: float | None = None,
+    dilation_px: int = DEFAULT_DILATION_PX,
+    method: str = DEFAULT_METHOD,
+    fill: str = "inpaint",
+    axis: str = "x",
+    sign: str = "abs",
+    mask: np.ndarray | None = None,
+    class1_share: float = DEFAULT_CLASS1_SHARE,
+) -> ShiftTestResult:
+    """Run the shift test on one camera frame (uint8 HxWx3 RGB); see the module docstring.
+
+    `roi=None` uses the checkpoint's ROI (`model.roi`, set by `load_model`), else the default ROI.
+    `threshold=None` picks the mask value that makes Class 1 cover `class1_share` of the ROI (or,
+    if `salient_share` is given, that leaves that share of the ROI salient before dilation).
+    `mask`: test a saliency map from elsewhere instead of computing one with `method` (another
+    library's method, or a ground-truth label image): float (H, W) over the frame or (66, 200)
+    over the network input, higher = more salient; the result's method is then "given".
+    """
+    _check_frame(image)
+    if fill not in FILLS:
+        raise ValueError(f"fill must be one of {FILLS}, not {fill!r}")
+    if axis not in AXES:
+        raise ValueError(f"axis must be one of {AXES}, not {axis!r}")
+    roi = resolve_roi(model, roi)
+    shifts_arr = np.array(list(shifts), dtype=int)
+    if shifts_arr.size == 0:
+        raise ValueError("shifts must hold at least one shift")
+    h, w = image.shape[:2]
+    box = roi.pixels(w, h)
+    device = next(model.parameters()).device
+
+    x = to_network_input(image, roi).to(device)  # (1, 3, 66, 200)
+    if mask is None:
+        sal = compute_saliency(model, x, method, sign)
+        mask_frame = mask_to_frame(sal.mask[0, 0].cpu().numpy(), roi, w, h)  # (H, W)
+        output = float(sal.output.reshape(-1)[0])
+    else:
+        mask_frame, method = _given_mask(mask, roi, w, h), "given"
+        with torch.no_grad():
+            output = float(model(x).reshape(-1)[0])
+    classes = salient_classes(mask_frame, box, threshold, salient_share, dilation_px, class1_share)
+
+    # Only the ROI reaches the network, and a shift of d brings in pixels from at most |d| beyond
+    # it, so shifting a window of the frame gives the same ROI pixels as shifting the whole frame.
+    wx0, wy0, wx1, wy1 = _work_window(box, (h, w), int(np.abs(shifts_arr).max()), axis)
+    sub, sub_class1 = image[wy0:wy1, wx0:wx1], classes.class1[wy0:wy1, wx0:wx1]
+    x0, y0, x1, y1 = box
+    sub_box = (x0 - wx0, y0 - wy0, x1 - wx0, y1 - wy0)  # the ROI in window coordinates
+    # All shifted ROIs at the network's input size, in curve-major order: (3, N, 66, 200, 3).
+    crops = np.empty((len(CURVES), len(shifts_arr), *crop_resize(image, roi).shape), np.uint8)
+    for j, d in enumerate(shifts_arr):
+        frames = shifted_images(sub, sub_class1, int(d), axis, fill, window=sub_box)
+        for i, name in enumerate(CURVES):
+            crops[i, j] = crop_resize(
+                frames[name][sub_box[1] : sub_box[3], sub_box[0] : sub_box[2]], Roi(0, 0, 1, 1)
+            )
+    batch = roi_to_network_input(crops.reshape(-1, *crops.shape[2:])).to(device)  # (3N, 3, 66, 200)
+    with torch.no_grad():
+        out = model(batch).reshape(len(CURVES), len(shifts_arr)).double().cpu().numpy()  # (3, N)
+    c1, c2, wh = out
+    return ShiftTestResult(
+        shifts=shifts_arr,
+        class1=c1,
+        class2=c2,
+        whole=wh,
+        fidelity=fidelity(shifts_arr, c1, c2, wh),
+        class1_mask=classes.class1,
+        salient_mask=classes.salient,
+        mask_frame=mask_frame,
+        threshold=classes.threshold,
+        output=output,
+        roi=roi,
+        method=method,
+        axis=axis,
+        fill=fill,
+        dilation_px=int(dilation_px),
+    )
+
+
+def compare_methods(
+    model: nn.Module,
+    image: np.ndarray,
+    roi: Roi | None = None,
+    methods: Iterable[str] | None = None,
+    **kwargs,
+) -> dict[str, ShiftTestResult]:
+    """The shift test of one frame for each saliency method (default: all), same settings for all."""
+    from pilotnet.explain.saliency import METHODS
+
+    return {m: shift_test(model, image, roi, method=m, **kwargs) for m in (methods or METHODS)}
+
+
+def fidelity_table(results: dict[str, ShiftTestResult]) -> str:
+    """A plain-text table of each method's fidelity score and how much of the frame is Class 1."""
+    rows = results.items()
+    lines = [f"{'method':<22} {'class1_rel':>10} {'class2_rel':>10} {'Class 1 of ROI':>14}"]
+    for name, r in rows:
+        h, w = r.class1_mask.shape
+        x0, y0, x1, y1 = r.roi.pixels(w, h)
+        share = r.class1_mask[y0:y1, x0:x1].mean()
+        f = r.fidelity
+        lines.append(f"{name:<22} {f.class1_rel:>10.3f} {f.class2_rel:>10.3f} {share:>14.1%}")
+    return "\n".join(lines)

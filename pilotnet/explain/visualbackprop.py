@@ -1,0 +1,236 @@
+"""VisualBackProp (Bojarski et al. 2016, arXiv 1611.05418): which input pixels the conv features see.
+
+For each conv layer (after its ReLU) the feature maps are averaged over channels. Starting at the
+top, the averaged map is scaled up to the size of the layer below by a deconvolution with that
+layer's kernel size and stride, weights 1 and bias 0, and multiplied with the averaged map there:
+an intermediate mask. Repeated down to the input, the last mask is min-max normalised to [0, 1].
+
+A deconvolution with all-ones weights and a single channel is separable: along each axis, output
+position o receives input i when i*s - p <= o < i*s - p + k. So `up(X) = A_h @ X @ A_w^T` with two
+small 0/1 matrices, built once per model and input size. That is exact (the test compares it with a
+brute-force scatter loop) and costs two tiny matmuls instead of a ConvTranspose2d launch per level.
+
+At batch 1 the arithmetic is negligible and the cost is the number of tensor operations, each some
+microseconds, so the code keeps that number down: PilotNet hands over its feature maps without
+forward hooks, the per-model plan is checked cheaply, and min-max uses amin/amax rather than the
+slower aminmax(dim). `benchmarks/bench_saliency.py` measures the result against the forward pass.
+"""
+
+from __future__ import annotations
+
+import threading
+import weakref
+from dataclasses import dataclass
+from functools import lru_cache
+
+import torch
+from torch import nn
+
+from pilotnet.model.network import PilotNet
+
+
+@dataclass
+class VisualBackPropResult:
+    """Everything VisualBackProp computes for a batch; lists are ordered lowest conv layer first."""
+
+    averaged: list[torch.Tensor]  # 5 x (B, 1, h, w): channel mean after ReLU, 31x98 ... 1x18
+    intermediate: list[torch.Tensor]  # 5 x (B, 1, h, w): averaged[i] * up(intermediate[i+1])
+    mask: torch.Tensor  # (B, 1, 66, 200) in [0, 1] per image
+    output: torch.Tensor  # (B, 1) the model's prediction for the same forward pass
+
+
+@dataclass(frozen=True)
+class _Level:
+    kernel: tuple[int, int]
+    stride: tuple[int, int]
+    padding: tuple[int, int]
+
+
+def conv_relu_layers(model: nn.Module) -> list[tuple[nn.Conv2d, nn.Module]]:
+    """The (Conv2d, ReLU) pairs of the model's feature chain, in forward order.
+
+    Accepts any module whose Conv2d layers are each directly followed by a ReLU in registration
+    order (PilotNet's `features`, or a user's own chain); raises ValueError otherwise.
+    """
+    mods = [m for m in model.modules() if not list(m.children())]  # leaves in registration order
+    pairs = []
+    for i, m in enumerate(mods):
+        if isinstance(m, nn.Conv2d):
+            nxt = mods[i + 1] if i + 1 < len(mods) else None
+            if not isinstance(nxt, nn.ReLU):
+                raise ValueError(f"VisualBackProp needs a ReLU after every Conv2d; {m} has {nxt}")
+            if m.dilation != (1, 1) or m.groups != 1 or isinstance(m.padding, str):
+                raise ValueError(f"VisualBackProp supports plain conv layers only, not {m}")
+            pairs.append((m, nxt))
+    if not pairs:
+        raise ValueError("the model has no Conv2d + ReLU layers to visualise")
+    return pairs
+
+
+@lru_cache(maxsize=256)
+def _ones_deconv_matrix(
+    n_in: int, n_out: int, k: int, s: int, p: int, device: torch.device, dtype: torch.dtype
+) -> torch.Tensor:
+    """(n_out, n_in) 0/1 matrix of a 1-D ones-weight transposed conv cropped/padded to n_out."""
+    o = torch.arange(n_out).unsqueeze(1)  # (n_out, 1)
+    i = torch.arange(n_in).unsqueeze(0)  # (1, n_in)
+    start = i * s - p
+    return ((o >= start) & (o < start + k)).to(device, dtype).contiguous()
+
+
+def _deconv_matrices(
+    level: _Level, size_in: tuple[int, int], size: tuple[int, int], device, dtype
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(A_h, A_w^T) of up(X) = A_h @ X @ A_w^T from size_in onto size."""
+    a_h = _ones_deconv_matrix(
+        size_in[0], size[0], level.kernel[0], level.stride[0], level.padding[0], device, dtype
+    )
+    a_w = _ones_deconv_matrix(
+        size_in[1], size[1], level.kernel[1], level.stride[1], level.padding[1], device, dtype
+    )
+    return a_h, a_w.T.contiguous()
+
+
+def _apply(a_h: torch.Tensor, a_wt: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """A_h @ X @ A_w^T for each map of (B, 1, h, w) -> (B, 1, H, W)."""
+    b, _, h, w = x.shape
+    out_h, out_w = a_h.shape[0], a_wt.shape[1]
+    if b == 1:  # two plain GEMMs: half the per-call cost of the broadcast batched path
+        # Columns first: (h, w) @ (w, W) then (H, h) @ (h, W) takes a third or more fewer
+        # multiply-adds than rows first at every PilotNet level (1.0 M, not 1.5 M, at the input).
+        return (a_h @ (x.view(h, w) @ a_wt)).view(1, 1, out_h, out_w)
+    cols = x.view(b, h, w) @ a_wt  # (B, h, W): one (B*h, w) @ (w, W) GEMM
+    return torch.matmul(a_h, cols).view(b, 1, out_h, out_w)  # (B, 1, H, W)
+
+
+def upsample_ones(x: torch.Tensor, level: _Level, size: tuple[int, int]) -> torch.Tensor:
+    """Ones-weight, zero-bias deconvolution of (B, 1, h, w) onto `size` (the layer below's h, w).
+
+    Equal to ConvTranspose2d(1, 1, k, s, padding=p, output_padding=size - ((h-1)*s - 2p + k)) with
+    weights 1, for any output padding, including the ones that public ports get wrong.
+    """
+    a_h, a_wt = _deconv_matrices(level, tuple(x.shape[-2:]), size, x.device, x.dtype)
+    return _apply(a_h, a_wt, x)
+
+
+def normalize_per_image(x: torch.Tensor) -> torch.Tensor:
+    """Min-max normalise each image of (B, 1, H, W) to [0, 1]; a constant image becomes all zeros."""
+    flat = x.flatten(1)
+    # amin and amax apart are three times faster than aminmax(dim=1) on CPU.
+    lo, hi = flat.amin(1).view(-1, 1, 1, 1), flat.amax(1).view(-1, 1, 1, 1)
+    # A dead network gives span 0; the smallest normal float keeps the mask 0 there, not NaN.
+    return (x - lo).div_((hi - lo).clamp_min_(torch.finfo(x.dtype).tiny))
+
+
+class _ModelPlan:
+    """What VisualBackProp needs to know about one model, worked out once (see `_plan`)."""
+
+    def __init__(self, model: nn.Module):
+        # PilotNet hands its feature maps over directly; any other chain goes through hooks.
+        self.direct = isinstance(model, PilotNet) and type(model).forward is PilotNet.forward
+        self.key = self.key_of(model)
+        self.pairs = conv_relu_layers(model)
+        self.levels = [_Level(c.kernel_size, c.stride, c.padding) for c, _ in self.pairs]  # type: ignore[arg-type]
+        self.matrices: dict[tuple, list[tuple[torch.Tensor, torch.Tensor]]] = {}
+
+    def key_of(self, model: nn.Module) -> tuple[int, ...]:
+        """The identities of the layers the plan was derived from; a swapped layer changes it.
+
+        Walking all of a model's modules costs ~12 us, a tenth of VisualBackProp's own work at
+        batch 1, so for PilotNet only its feature chain is checked.
+        """
+        if self.direct:
+            return (id(model.features), *map(id, model.features))
+        return tuple(map(id, model.modules()))
+
+    def deconv_matrices(
+        self, averaged: list[torch.Tensor], images: torch.Tensor
+    ) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """(A_h, A_w^T) of up_j for every level j, built once per input size, device and dtype."""
+        dtype = averaged[0].dtype
+        key = (images.shape[-2], images.shape[-1], images.device, dtype)
+        mats = self.matrices.get(key)
+        if mats is None:
+            sizes = [(a.shape[-2], a.shape[-1]) for a in averaged]
+            below = [(images.shape[-2], images.shape[-1])] + sizes[:-1]  # up_j lands on these
+            mats = [
+                _deconv_matrices(lv, sizes[j], below[j], images.device, dtype)
+                for j, lv in enumerate(self.levels)
+            ]
+            self.matrices[key] = mats
+        return mats
+
+
+_PLANS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _plan(model: nn.Module) -> _ModelPlan:
+    """The model's plan, cached per model and rebuilt when one of its layers was replaced."""
+    plan = _PLANS.get(model)
+    if plan is None or plan.key != plan.key_of(model):
+        plan = _PLANS[model] = _ModelPlan(model)
+    return plan
+
+
+def _has_own_hooks(model: nn.Module) -> bool:
+    """Whether calling `model` itself would run hooks that the direct path would skip."""
+    g = nn.modules.module
+    return bool(
+        model._forward_hooks
+        or model._forward_pre_hooks
+        or g._global_forward_hooks
+        or g._global_forward_pre_hooks
+    )
+
+
+def _channel_mean(x: torch.Tensor) -> torch.Tensor:
+    return x.mean(1, keepdim=True)  # (B, C, h, w) -> (B, 1, h, w)
+
+
+def _averaged_maps(
+    model: nn.Module, plan: _ModelPlan, images: torch.Tensor
+) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """The model's output and each conv layer's channel-mean map after ReLU, in one forward pass."""
+    if plan.direct and not _has_own_hooks(model):
+        return model.forward_with_features(images, keep=_channel_mean)  # type: ignore[operator]
+    averaged: list[torch.Tensor] = []
+    caller = threading.get_ident()
+
+    def keep_mean(_module: nn.Module, _inputs: tuple, out: torch.Tensor) -> None:
+        # Hooks fire for every thread's forward pass; keep only this call's, so two threads
+        # explaining one shared model (the explorer's tabs) never mix their maps.
+        if threading.get_ident() == caller:
+            averaged.append(_channel_mean(out))
+
+    hooks = [relu.register_forward_hook(keep_mean) for _conv, relu in plan.pairs]
+    try:
+        output = model(images)  # (B, 1)
+    finally:
+        for h in hooks:
+            h.remove()
+    return output, averaged
+
+
+@torch.no_grad()
+def visual_backprop(model: nn.Module, images: torch.Tensor) -> VisualBackPropResult:
+    """VisualBackProp masks for a batch of network inputs (B, C, H, W), with the model's output.
+
+    One forward pass, no gradients. For PilotNet the feature maps come straight from
+    `PilotNet.forward_with_features`; for any other Conv2d + ReLU chain, hooks on the ReLUs collect
+    them and are removed before returning, also when the forward pass raises.
+    """
+    plan = _plan(model)
+    output, averaged = _averaged_maps(model, plan, images)
+    if len(averaged) != len(plan.pairs):
+        raise RuntimeError(
+            f"expected {len(plan.pairs)} feature maps, the forward pass gave {len(averaged)}"
+        )
+    mats = plan.deconv_matrices(averaged, images)
+
+    n = len(averaged)
+    intermediate: list[torch.Tensor] = [averaged[-1]] * n  # (B, 1, 1, 18) at the top
+    for i in range(n - 2, -1, -1):
+        # Out of place, so `averaged` stays the averaged maps.
+        intermediate[i] = averaged[i] * _apply(*mats[i + 1], intermediate[i + 1])
+    full = _apply(*mats[0], intermediate[0])  # (B, 1, 66, 200)
+    return VisualBackPropResult(averaged, intermediate, normalize_per_image(full), output)

@@ -1,0 +1,211 @@
+"""Rebuild the shipped model from nothing: render road-world drives, train, write the weights.
+
+`pilotnet train --ship` runs `rebuild_shipped`: training worlds use seeds 0..N-1 (every scenario
+in turn, then extra mixed-random worlds), validation worlds seeds 500.., and everything evaluated
+afterwards seeds >= 1000, so the evaluation roads are never seen in training. Samples are
+rendered at 640x360 like the recordings and passed through JPEG as the recordings store them.
+Data generation uses `workers` processes; training is the ordinary loop of `pilotnet.training.train`,
+resumable from OUT/checkpoint.pt.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import platform
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from pilotnet.atomic import write_atomically
+from pilotnet.model.checkpoint import SHIPPED_MODEL, load_checkpoint, save_checkpoint
+from pilotnet.training.samples import SampleSet, concat, curve_weights
+from pilotnet.training.train import TrainConfig, train
+
+VAL_SEED_OFFSET = 500
+
+
+@dataclass(frozen=True)
+class ShipRecipe:
+    """How much road-world data the shipped model sees and how long it trains."""
+
+    train_worlds: int = 120  # seeds 0..119, scenarios in turn
+    # Seeds 120.. of mixed-random only: the broadest scenario (lane count, which lane, markings,
+    # edges all vary), where rare combinations (the middle of three lanes) were driven worst.
+    extra_mixed_worlds: int = 40
+    frames_per_world: int = 100  # from the 10 fps drive, spread over the whole road
+    shifted_views: int = 3  # extra views per frame from shifted/rotated poses
+    val_worlds: int = 12
+    val_frames_per_world: int = 30
+    road_m: float = 800.0
+    render_width: int = 640  # the recordings' size: no gap between training and use
+    render_height: int = 360
+    steps: int = 4000
+    batch_size: int = 64
+    lr: float = 1e-3
+    mirror: bool = True  # flipped views with negated labels: a left curve teaches a right one
+    photometric: float = 0.2  # brightness / contrast / colour jitter
+    curve_max_ratio: float = 4.0
+    # L1 penalty on the conv activations (`pilotnet.train.activation_penalty`), chosen on the
+    # validation drives (seeds 500-502 and 505, 60 frames) among 0, 0.02, 0.05, 0.1 and 0.2. 0.1
+    # met every saliency target in one run and missed the sky one when retrained; 0.2 met them all
+    # with room (VisualBackProp shift test 0.88 / 0.10, against 0.73 / 0.27 without a penalty).
+    # The table: pilotnet/weights/README.md.
+    activation_l1: float = 0.2
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _world_job(args: tuple) -> SampleSet:
+    """One world's samples (runs in a worker process)."""
+    import torch
+
+    from pilotnet.sim.camera import Camera
+    from pilotnet.sim.scenarios import make_world
+    from pilotnet.training.simdrives import world_samples
+
+    torch.set_num_threads(1)  # one process per core: threads inside would only contend
+    scenario, seed, frames, views, road_m, w, h = args
+    world = make_world(scenario, seed, road_m)
+    cam = Camera(width=w, height=h)
+    roi = Camera().default_roi()
+    return world_samples(
+        world, cam, roi, seed=seed, shifted_views=views, max_frames=frames, group=0
+    )
+
+
+def _jobs(r: ShipRecipe) -> list[tuple]:
+    """One job per world: (scenario, seed, frames, views, road_m, width, height); training
+    worlds first, then validation worlds."""
+    from pilotnet.training.simdrives import TRAIN_SCENARIOS
+
+    size = (r.road_m, r.render_width, r.render_height)
+    train = [(TRAIN_SCENARIOS[k % len(TRAIN_SCENARIOS)], k) for k in range(r.train_worlds)]
+    train += [("mixed-random", r.train_worlds + j) for j in range(r.extra_mixed_worlds)]
+    val = [
+        (TRAIN_SCENARIOS[k % len(TRAIN_SCENARIOS)], VAL_SEED_OFFSET + k)
+        for k in range(r.val_worlds)
+    ]
+    jobs = [(name, seed, r.frames_per_world, r.shifted_views, *size) for name, seed in train]
+    return jobs + [
+        (name, seed, r.val_frames_per_world, r.shifted_views, *size) for name, seed in val
+    ]
+
+
+def _cache_name(job: tuple) -> str:
+    scenario, seed, frames, views, road_m, w, h = job
+    return f"world-{scenario}-seed{seed}-f{frames}-v{views}-{road_m:g}m-{w}x{h}.pt"
+
+
+def generate(
+    recipe: ShipRecipe, workers: int = 2, progress: bool = True, cache_dir: Path | None = None
+) -> tuple[SampleSet, SampleSet]:
+    """(train, validation) samples of the recipe's worlds; each world's samples are kept in
+    `cache_dir` (if given), so a resumed or enlarged rebuild renders only what is missing."""
+    import torch
+    from tqdm import tqdm
+
+    r = recipe
+    jobs = _jobs(r)
+    results: dict[int, SampleSet] = {}
+    if cache_dir is not None:
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        for i, job in enumerate(jobs):
+            f = cache_dir / _cache_name(job)
+            if f.exists():
+                results[i] = torch.load(f, weights_only=False)
+    todo = [i for i in range(len(jobs)) if i not in results]
+    bar = tqdm(
+        total=len(jobs),
+        initial=len(results),
+        disable=not progress,
+        desc="render worlds",
+        unit="world",
+    )
+
+    def keep(i: int, res: SampleSet) -> None:
+        results[i] = res
+        if cache_dir is not None:
+            write_atomically(cache_dir / _cache_name(jobs[i]), lambda tmp: torch.save(res, tmp))
+        bar.update(1)
+
+    if workers > 1 and len(todo) > 1:
+        with ProcessPoolExecutor(workers) as pool:
+            for i, res in zip(todo, pool.map(_world_job, [jobs[i] for i in todo]), strict=True):
+                keep(i, res)
+    else:
+        for i in todo:
+            keep(i, _world_job(jobs[i]))
+    bar.close()
+    n_train = r.train_worlds + r.extra_mixed_worlds
+    train_set = concat([results[i] for i in range(n_train)])
+    val_set = concat([results[i] for i in range(n_train, len(jobs))])
+    train_set.weights = torch.from_numpy(
+        curve_weights(train_set.labels.numpy(), max_ratio=r.curve_max_ratio)
+    )
+    return train_set, val_set
+
+
+def rebuild_shipped(
+    out: str | os.PathLike | None = None,
+    steps: int | None = None,
+    seed: int = 0,
+    progress: bool = True,
+    recipe: ShipRecipe | None = None,
+    workers: int = 2,
+    target: str | os.PathLike = SHIPPED_MODEL,
+) -> Path:
+    """Generate the drives, train, and write the shipped checkpoint (atomically) to `target`."""
+    from pilotnet.sim.camera import Camera
+
+    r = recipe or ShipRecipe()
+    if steps is not None:
+        r = ShipRecipe(**{**r.to_dict(), "steps": steps})
+    out = Path(out or "runs/ship")
+    t0 = time.monotonic()
+    train_set, val_set = generate(r, workers, progress, cache_dir=out / "worlds")
+    t_data = time.monotonic() - t0
+    print(
+        f"rendered {len(train_set)} training and {len(val_set)} validation samples in {t_data:.0f} s",
+        flush=True,
+    )
+    cfg = TrainConfig(
+        steps=r.steps,
+        batch_size=r.batch_size,
+        lr=r.lr,
+        mirror=r.mirror,
+        photometric=r.photometric,
+        activation_l1=r.activation_l1,
+        seed=seed,
+        eval_every=max(1, r.steps // 20),
+    )
+    roi = Camera().default_roi()
+    prov = {
+        "data": "road world (pilotnet.sim) only: procedurally generated, no third-party images",
+        "train_worlds": f"seeds 0..{r.train_worlds - 1}, scenarios in turn; seeds "
+        f"{r.train_worlds}..{r.train_worlds + r.extra_mixed_worlds - 1} mixed-random",
+        "validation_worlds": f"seeds {VAL_SEED_OFFSET}..{VAL_SEED_OFFSET + r.val_worlds - 1}",
+        "recipe": r.to_dict(),
+        "rebuild": "pilotnet train --ship",
+        "machine": f"{platform.machine()} {os.cpu_count()} cpus",
+    }
+    res = train(train_set, val_set, out, cfg, roi=roi, provenance=prov, progress=progress)
+    t_all = time.monotonic() - t0
+    ck = load_checkpoint(out / "model.pt")
+    prov = {
+        **ck.provenance,
+        "data_seconds": round(t_data),
+        "train_seconds": round(res.seconds),
+        "total_seconds": round(t_all),
+        "built": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+    }
+    path = save_checkpoint(target, ck.model, ck.roi, prov)
+    f = res.final
+    print(
+        f"shipped model {path}: {res.steps_done} steps, validation MAE {f.get('val_mae', float('nan')):.5f} 1/m; "
+        f"data {t_data:.0f} s + training {res.seconds:.0f} s = {t_all / 60:.1f} min",
+        flush=True,
+    )
+    return path

@@ -1,0 +1,366 @@
+"""The training loop: Adam on the MSE of 1/r, seeded, resumable, with a loss CSV and a loss-curve PNG.
+
+Every step draws its batch from a generator seeded with (seed, step), so a run interrupted at any
+checkpoint and resumed gives the same weights as an uninterrupted one. The output folder holds:
+
+    checkpoint.pt  latest state (weights + optimizer + step + loss history in `extra`), atomic
+    model.pt       final weights only, the file to ship or pass as --model
+    losses.csv     step, train_loss, val_loss, val_mae, val_rmse, lr, elapsed_s
+    losses.png     the loss curves
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from pilotnet.atomic import write_atomically
+from pilotnet.errors import CheckpointError
+from pilotnet.model.checkpoint import load_checkpoint, save_checkpoint
+from pilotnet.model.network import PilotNet, PilotNetConfig
+from pilotnet.model.roi import Roi
+from pilotnet.training.samples import SampleSet
+
+CSV_FIELDS = ["step", "train_loss", "val_loss", "val_mae", "val_rmse", "lr", "elapsed_s"]
+
+
+@dataclass
+class TrainConfig:
+    """Hyper-parameters of one run; stored in the checkpoint so a resume can check it matches."""
+
+    steps: int = 3000  # optimizer steps
+    batch_size: int = 64
+    lr: float = 1e-3  # Adam, cosine-decayed to lr * lr_final_fraction
+    lr_final_fraction: float = 0.05
+    warmup_steps: int = 100  # linear warm-up: the first batches' huge gradients do not wreck Adam
+    weight_decay: float = 0.0
+    # Weight of the activation penalty (see `activation_penalty`): 0 trains on the fit loss alone.
+    activation_l1: float = 0.0
+    mirror: bool = False  # random horizontal flips with the label negated (doubles the data)
+    photometric: float = 0.0  # brightness/contrast/colour jitter strength (0.2: Y gain +-20%)
+    seed: int = 0
+    eval_every: int = 200  # steps between validation passes (and CSV rows)
+    checkpoint_every_s: float = 60.0  # wall time between checkpoints
+    label_scale: float = 64.0  # the network trains on 1/r * scale (see `fold_output_scale`)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class TrainResult:
+    """What a run produced: the model, its files and the loss history (a list of CSV rows)."""
+
+    model: PilotNet
+    out_dir: Path
+    history: list[dict] = field(default_factory=list)
+    steps_done: int = 0
+    resumed_from: int = 0  # step the run resumed at (0: started fresh)
+    seconds: float = 0.0
+    silent_layers: list[int] = field(default_factory=list)  # see `silent_layers`
+
+    @property
+    def final(self) -> dict:
+        return self.history[-1] if self.history else {}
+
+
+def lr_at(step: int, cfg: TrainConfig) -> float:
+    """Linear warm-up, then cosine decay from lr to lr * lr_final_fraction at the last step."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    span = max(1, cfg.steps - cfg.warmup_steps)
+    progress = min(1.0, (step - cfg.warmup_steps) / span)
+    lo = cfg.lr * cfg.lr_final_fraction
+    return lo + 0.5 * (cfg.lr - lo) * (1 + math.cos(math.pi * progress))
+
+
+def batch_indices(weights: torch.Tensor, batch_size: int, seed: int, step: int) -> torch.Tensor:
+    """The batch of a step: weighted draws with replacement from a generator seeded by (seed, step)."""
+    g = torch.Generator().manual_seed(seed * 1_000_003 + step)
+    return torch.multinomial(weights, batch_size, replacement=True, generator=g)
+
+
+def make_batch(
+    samples: SampleSet,
+    idx: torch.Tensor,
+    mirror: bool,
+    seed: int,
+    step: int,
+    photometric: float = 0.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(x (B, 3, 66, 200) float, y (B, 1) 1/m) for the given indices, optionally flipped and
+    with random brightness, contrast and colour (labels unchanged: light does not steer)."""
+    x = samples.inputs[idx].float()  # (B, 3, 66, 200)
+    y = samples.labels[idx].float().unsqueeze(1)  # (B, 1)
+    if mirror:
+        g = torch.Generator().manual_seed(seed * 1_000_003 + step + 7_919)
+        flip = torch.rand(len(idx), generator=g) < 0.5  # (B,)
+        x[flip] = x[flip].flip(-1)
+        y[flip] = -y[flip]
+    if photometric > 0:
+        g = torch.Generator().manual_seed(seed * 1_000_003 + step + 104_729)
+        u = torch.rand(len(idx), 4, generator=g) * 2 - 1  # (B, 4) in -1..1
+        gain = (1 + photometric * u[:, 0]).view(-1, 1, 1)  # contrast of Y around mid-grey
+        x[:, 0] = (x[:, 0] - 128) * gain + 128 + 40 * photometric * u[:, 1].view(-1, 1, 1)
+        x[:, 1:] += 10 * photometric * u[:, 2:].view(-1, 2, 1, 1)  # colour cast on U, V
+        x.clamp_(0, 255)
+    return x, y
+
+
+@torch.no_grad()
+def predict(model: nn.Module, inputs: torch.Tensor, batch_size: int = 256) -> torch.Tensor:
+    """Model outputs (N,) for uint8 or float inputs (N, 3, 66, 200), in batches."""
+    was_training = model.training
+    model.eval()
+    out = [
+        model(inputs[i : i + batch_size].float()).squeeze(1)
+        for i in range(0, len(inputs), batch_size)
+    ]
+    model.train(was_training)
+    return torch.cat(out) if out else torch.zeros(0)
+
+
+@torch.no_grad()
+def silent_layers(model: PilotNet, inputs: torch.Tensor, batch_size: int = 256) -> list[int]:
+    """Conv layers (1 = lowest) whose ReLU output is 0 everywhere on every input.
+
+    A silent layer makes the output constant: what too strong an activation penalty does. It is
+    data-dependent: the weight that suits the road world (0.2) silenced three of the five layers
+    on the Udacity log.
+    """
+    was_training = model.training
+    model.eval()
+    fired: torch.Tensor | None = None
+    for i in range(0, len(inputs), batch_size):
+        _, peaks = model.forward_with_features(
+            inputs[i : i + batch_size].float(), keep=lambda a: a.amax()
+        )
+        now = torch.stack(peaks) > 0  # (5,) did the layer fire anywhere in this batch
+        fired = now if fired is None else fired | now
+    model.train(was_training)
+    return [] if fired is None else [k + 1 for k, f in enumerate(fired.tolist()) if not f]
+
+
+def fold_output_scale(model: PilotNet, factor: float) -> PilotNet:
+    """Multiply the network's output by `factor` exactly, by scaling the last linear layer in place.
+
+    Training targets are 1/r * label_scale (std ~0.5 instead of ~0.01): Adam's steps are about lr
+    in parameter units whatever the loss scale, so with raw 1/r targets the last layers overshoot
+    the tiny outputs and kill ReLUs. Saved checkpoints fold 1/label_scale back into the last layer
+    (a power of two, so folding and unfolding are exact), so every file predicts 1/r in 1/m.
+    """
+    last = model.head[-1]
+    with torch.no_grad():
+        last.weight.mul_(factor)
+        last.bias.mul_(factor)
+    return model
+
+
+def exported(model: PilotNet, scale: float) -> PilotNet:
+    """A copy of a model in training units that predicts 1/r in 1/m, in eval mode."""
+    out = copy.deepcopy(model)
+    return fold_output_scale(out, 1.0 / scale).eval()
+
+
+def validate(model: nn.Module, samples: SampleSet, scale: float = 1.0) -> dict:
+    """MSE, MAE and RMSE of 1/r on a sample set (unweighted: every validation frame counts once).
+
+    `scale`: the model's outputs are 1/r * scale (a model in training units).
+    """
+    if len(samples) == 0:
+        return {"val_loss": float("nan"), "val_mae": float("nan"), "val_rmse": float("nan")}
+    err = predict(model, samples.inputs) / scale - samples.labels
+    mse = float((err**2).mean())
+    return {"val_loss": mse, "val_mae": float(err.abs().mean()), "val_rmse": math.sqrt(mse)}
+
+
+def write_csv(path: Path, history: list[dict]) -> None:
+    """The loss history as CSV, written atomically."""
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+            w.writeheader()
+            for row in history:
+                w.writerow({k: row.get(k, "") for k in CSV_FIELDS})
+
+    write_atomically(path, write)
+
+
+def plot_losses(path: Path, history: list[dict]) -> None:
+    """Training and validation loss (log scale) against step, as a PNG, written atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [r["step"] for r in history]
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+    ax.plot(steps, [r["train_loss"] for r in history], label="train MSE (1/m)²")
+    ax.plot(steps, [r["val_loss"] for r in history], label="validation MSE (1/m)²")
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel("MSE of 1/r")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    try:
+        write_atomically(path, lambda tmp: fig.savefig(tmp, format="png"))
+    finally:
+        plt.close(fig)
+
+
+def activation_penalty(maps: list[torch.Tensor], weight: float) -> torch.Tensor:
+    """`weight` x the sum over conv layers of the mean activation after ReLU (an L1 penalty).
+
+    Why: VisualBackProp multiplies the channel-averaged maps of all five layers, so whatever a
+    layer fires on, useful or not, shows in the mask. Without the penalty the shipped model's
+    lower layers fired on the lawn texture beside the road and VisualBackProp put 3.9x its area
+    share there (shift test Class 1 / Class 2 about 0.7 / 0.3). The penalty leaves the network
+    only the activations that pay for themselves in the fit; with weight 0.2 the same data gave
+    masks on lane markings and road edges and a shift test of about 0.9 / 0.1 (`ShipRecipe`).
+    Each layer's mean counts the same, whatever its size. Too strong a weight silences layers
+    (`silent_layers`).
+    """
+    return weight * sum(a.mean() for a in maps)  # maps: (B, 24, 31, 98) ... (B, 64, 1, 18)
+
+
+def train(
+    train_set: SampleSet,
+    val_set: SampleSet,
+    out_dir: str | os.PathLike,
+    config: TrainConfig | None = None,
+    roi: Roi | None = None,
+    provenance: dict | None = None,
+    model_config: PilotNetConfig | None = None,
+    resume: bool = True,
+    progress: bool = True,
+    stop_after: int | None = None,
+    on_eval: Callable[[dict], None] | None = None,
+) -> TrainResult:
+    """Train PilotNet on preprocessed samples; resume from out_dir/checkpoint.pt when it exists.
+
+    `stop_after` ends the run early at that step (with a checkpoint), as an interruption would.
+    """
+    cfg = config or TrainConfig()
+    roi = roi or Roi()
+    scale = cfg.label_scale
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out / "checkpoint.pt"
+    if len(train_set) == 0:
+        raise ValueError("no training samples")
+
+    torch.manual_seed(cfg.seed)
+    model = PilotNet(model_config)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    step, history, elapsed_before = 0, [], 0.0
+    if resume and ckpt_path.exists():
+        step, history, elapsed_before = _restore(ckpt_path, model, opt, cfg)
+        fold_output_scale(model, scale)  # the file holds 1/m weights; train in scaled units
+    resumed_from = step
+    prov = {"train_samples": len(train_set), "val_samples": len(val_set), **(provenance or {})}
+
+    def save(path: Path, with_state: bool) -> None:
+        extra = {}
+        if with_state:
+            extra = {
+                "optimizer": opt.state_dict(),
+                "step": step,
+                "train_config": cfg.to_dict(),
+                "history": history,
+                "elapsed_s": elapsed_before + time.monotonic() - t0,
+            }
+        p = {**prov, "steps": step, "train_config": cfg.to_dict()}
+        if history:
+            p["final_val"] = {k: history[-1][k] for k in ("val_loss", "val_mae", "val_rmse")}
+        save_checkpoint(path, exported(model, scale), roi, p, extra)
+
+    t0 = time.monotonic()
+    last_save = t0
+    end = cfg.steps if stop_after is None else min(cfg.steps, stop_after)
+    weights = train_set.weights.double()
+    running, n_running = 0.0, 0
+    loss_fn = nn.MSELoss()
+    bar = tqdm(total=cfg.steps, initial=step, disable=not progress, desc="train", unit="step")
+    model.train()
+    try:
+        while step < end:
+            for group in opt.param_groups:
+                group["lr"] = lr_at(step, cfg)
+            idx = batch_indices(weights, cfg.batch_size, cfg.seed, step)
+            x, y = make_batch(train_set, idx, cfg.mirror, cfg.seed, step, cfg.photometric)
+            if cfg.activation_l1 > 0:
+                pred, maps = model.forward_with_features(x)
+                penalty = activation_penalty(maps, cfg.activation_l1)
+            else:
+                pred, penalty = model(x), 0.0
+            loss = loss_fn(pred, y * cfg.label_scale)  # (B, 1) in training units
+            opt.zero_grad(set_to_none=True)
+            (loss + penalty).backward()
+            opt.step()
+            step += 1
+            running += float(loss.detach()) / cfg.label_scale**2
+            n_running += 1
+            bar.update(1)
+            if step % cfg.eval_every == 0 or step == cfg.steps:
+                row = {
+                    "step": step,
+                    "train_loss": running / n_running,
+                    **validate(model, val_set, scale),
+                    "lr": lr_at(step - 1, cfg),
+                    "elapsed_s": round(elapsed_before + time.monotonic() - t0, 2),
+                }
+                running, n_running = 0.0, 0
+                history.append(row)
+                bar.set_postfix(train=f"{row['train_loss']:.2e}", val_mae=f"{row['val_mae']:.4f}")
+                write_csv(out / "losses.csv", history)
+                if on_eval:
+                    on_eval(row)
+            if time.monotonic() - last_save > cfg.checkpoint_every_s:
+                save(ckpt_path, True)
+                last_save = time.monotonic()
+    except KeyboardInterrupt:
+        save(ckpt_path, True)  # resumable: the next run with the same folder picks up from here
+        raise
+    finally:
+        bar.close()
+    save(ckpt_path, True)
+    if history:
+        write_csv(out / "losses.csv", history)
+        plot_losses(out / "losses.png", history)
+    if step >= cfg.steps:
+        save(out / "model.pt", False)
+    seconds = elapsed_before + time.monotonic() - t0
+    final = exported(model, scale)
+    check = val_set.inputs if len(val_set) else train_set.inputs[: cfg.batch_size * 4]
+    silent = silent_layers(final, check)
+    return TrainResult(final, out, history, step, resumed_from, seconds, silent)
+
+
+def _restore(path: Path, model: PilotNet, opt: torch.optim.Optimizer, cfg: TrainConfig):
+    """Load weights, optimizer, step and history from a checkpoint written by `train`."""
+    ckpt = load_checkpoint(path)
+    extra = ckpt.extra
+    if "optimizer" not in extra or "step" not in extra:
+        raise CheckpointError(f"{path}: has no training state to resume from")
+    saved = extra.get("train_config", {})
+    for key in ("batch_size", "seed", "lr", "steps", "mirror", "label_scale"):
+        if key in saved and saved[key] != getattr(cfg, key):
+            raise CheckpointError(
+                f"{path}: was trained with {key}={saved[key]!r}, not {getattr(cfg, key)!r}; "
+                "use another --out folder or the same settings"
+            )
+    model.load_state_dict(ckpt.model.state_dict())
+    opt.load_state_dict(extra["optimizer"])
+    return int(extra["step"]), list(extra.get("history", [])), float(extra.get("elapsed_s", 0.0))

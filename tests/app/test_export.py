@@ -1,0 +1,120 @@
+"""Exports: the MP4 of the monitor, the analysed log Foxglove opens, names, and no partial files."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from app_helpers import write_drive
+
+from app import export
+from app.analysis import Analyzer
+from pilotnet.errors import PilotNetError
+from pilotnet.logs.reader import open_recording
+from pilotnet.model.network import PilotNet
+from pilotnet.model.roi import Roi
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    m = PilotNet().eval()
+    m.roi = Roi()
+    return m
+
+
+@pytest.fixture
+def log(tmp_path):
+    return write_drive(tmp_path / "drive.mcap", 6, corrupt={3})
+
+
+def test_names_say_recording_frames_and_method():
+    assert (
+        export.figure_name("d.mcap", 7, "gradcam", "monitor", "png")
+        == "d_frame00007_gradcam_monitor.png"
+    )
+    assert (
+        export.video_name("a/d.mcap", 0, 9, "visualbackprop")
+        == "d_frames00000-00009_visualbackprop_monitor.mp4"
+    )
+    assert (
+        export.analysed_name("d.mcap", 2, 4, "gradient")
+        == "d_frames00002-00004_gradient_analysed.mcap"
+    )
+
+
+def test_video_has_one_monitor_frame_per_log_frame(log, model, tmp_path):
+    out = tmp_path / "v.mp4"
+    seen = []
+    export.export_video(log, out, model, 1, 4, progress=lambda d, t: seen.append((d, t)))
+    cap = cv2.VideoCapture(str(out))
+    frames = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        frames.append(f)
+    assert len(frames) == 4 and frames[0].shape[1] == 960
+    assert seen[-1] == (4, 4)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["drive.mcap", "v.mp4"], (
+        "no temporary left"
+    )
+
+
+def test_analysed_log_carries_predictions_and_masks(log, model, tmp_path):
+    """Read back with the project's reader: predicted steering equals the model's, masks are PNG."""
+    out = export.export_analysed(log, tmp_path / "a.mcap", model, 0, 5)
+    analyzer = Analyzer(model)
+    with open_recording(out) as rec, open_recording(log) as src:
+        assert len(rec) == 5, "the corrupt frame 3 is skipped"
+        assert export.MASK_TOPIC in rec.topics and export.SALIENT_TOPIC in rec.topics
+        msg = rec.message_at(export.PREDICTED_TOPIC, 0)
+        a = analyzer.analyse(src[0].image, Roi(), "visualbackprop")
+        assert msg["inverse_turning_radius"] == pytest.approx(a.prediction, abs=1e-6)
+        mask = rec.image_at(export.MASK_TOPIC, 0)
+        assert mask.shape == (66, 200)
+        np.testing.assert_allclose(mask / 255.0, a.mask, atol=1 / 255 + 1e-6)
+        assert rec.steering_at(1) == pytest.approx(src.steering_at(1), abs=1e-9)
+        # The camera frames are the source's bytes, not a re-encoding.
+        assert rec.encoded_image(0) == src.encoded_image(0) is not None
+        np.testing.assert_array_equal(rec.image(4), src.image(5))
+
+
+def test_failures_leave_no_partial_file_and_never_overwrite(log, model, tmp_path):
+    out = tmp_path / "v.mp4"
+    out.write_bytes(b"user's file")
+    with pytest.raises(PilotNetError, match="already exists"):
+        export.export_video(log, out, model)
+    assert out.read_bytes() == b"user's file"
+    with pytest.raises(PilotNetError, match="outside the log's frames"):
+        export.export_video(log, tmp_path / "w.mp4", model, 2, 99)
+
+    def boom(done, total):
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError):
+        export.export_analysed(log, tmp_path / "x.mcap", model, progress=boom)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["drive.mcap", "v.mp4"]
+
+
+def test_corrupt_frame_becomes_a_placeholder_with_the_reason(log, model):
+    with open_recording(log) as rec:
+        img = export.monitor_frame(rec, 3, Analyzer(model), Roi(), "visualbackprop", "drive.mcap")
+    assert img.shape[1] == 960
+    assert (np.abs(img.astype(int) - (255, 220, 120)).sum(axis=2) < 60).sum() > 100
+
+
+def test_paper_figures_as_bytes(model):
+    from app_helpers import road_frames
+
+    a = Analyzer(model).analyse(road_frames(1)[0], Roi(), "visualbackprop")
+    png, ext = export.figure_bytes("mask_creation", "png", model, a)
+    assert ext == "png" and cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR) is not None
+    svg, _ = export.figure_bytes("salient_objects", "svg", model, a)
+    assert svg.lstrip().startswith(b"<?xml")
+    text, ext = export.figure_bytes("shift_csv", "png", model, a)
+    rows = text.decode().strip().splitlines()
+    assert ext == "csv" and rows[0] == "shift_x_px,class1,class2,whole" and len(rows) == 22
+    with pytest.raises(PilotNetError):
+        export.figure_bytes("nope", "png", model, a)
