@@ -4,7 +4,7 @@ Behavioural-cloning projects save PilotNet-like networks as Keras HDF5 files: th
 is a JSON `model_config` attribute and the weights are datasets under `model_weights/<layer>/`.
 Keras 1, 2 and 3 (legacy `.h5`) spell both a little differently; all map onto one chain:
 
-    KerasNet: normalize (the Lambda layer's job) -> features (crop, conv, activation, batch norm,
+    ChainNet: normalize (the Lambda layer's job) -> features (crop, conv, activation, batch norm,
               pooling, ...) -> head (flatten in Keras's NHWC order, dense, activation, ...)
 
 taking (B, C, H, W) float pixels 0..255 in the model's own colour order, as the project's other
@@ -27,7 +27,6 @@ import base64
 import json
 import math
 import os
-import re
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +37,7 @@ import torch
 from torch import nn
 
 from pilotnet.errors import CheckpointError
+from pilotnet.model.chain import Affine, ChainNet, Crop2d, FlattenNHWC, Normalization
 
 # Keras 1 names -> Keras 2 names (config keys are translated in `_keras1_config`).
 _KERAS1_CLASSES = {"Convolution2D": "Conv2D", "MaxPooling2D": "MaxPooling2D"}
@@ -58,80 +58,11 @@ _COMMON_NORMALIZATIONS = {  # constants found in a Lambda's bytecode -> the form
 DEFAULT_NORMALIZATION = "x/127.5-1"
 
 
-@dataclass(frozen=True)
-class Normalization:
-    """y = x * scale + offset, applied to every pixel value (0..255) before the first conv."""
-
-    scale: float = 1.0
-    offset: float = 0.0
-    text: str = "none"
-
-    @classmethod
-    def parse(cls, text: str) -> Normalization:
-        """'none', 'x/A', 'x/A-B', 'x/A+B', 'x*A+B', '(x-A)/B' -> a Normalization."""
-        t = text.replace(" ", "").lower()
-        num = r"([0-9]*\.?[0-9]+(?:e[-+]?\d+)?)"
-        if t in ("none", "x", "identity"):
-            return cls(1.0, 0.0, "none")
-        if m := re.fullmatch(rf"x/{num}(?:([-+]){num})?", t):
-            off = float(m[3]) * (1 if m[2] == "+" else -1) if m[2] else 0.0
-            return cls(1.0 / float(m[1]), off, text)
-        if m := re.fullmatch(rf"x\*{num}(?:([-+]){num})?", t):
-            off = float(m[3]) * (1 if m[2] == "+" else -1) if m[2] else 0.0
-            return cls(float(m[1]), off, text)
-        if m := re.fullmatch(rf"\(x-{num}\)/{num}", t):
-            return cls(1.0 / float(m[2]), -float(m[1]) / float(m[2]), text)
-        raise ValueError(
-            f"normalisation {text!r} is not one of: none, x/A, x/A-B, x/A+B, x*A+B, (x-A)/B"
-        )
-
-
-class Affine(nn.Module):
-    """The Lambda layer's normalisation: x * scale + offset, no parameters."""
-
-    def __init__(self, norm: Normalization):
-        super().__init__()
-        self.scale, self.offset = norm.scale, norm.offset
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x * self.scale + self.offset
-
-
-class Crop2d(nn.Module):
-    """Keras Cropping2D: drop rows (top, bottom) and columns (left, right)."""
-
-    def __init__(self, top: int, bottom: int, left: int, right: int):
-        super().__init__()
-        self.box = (top, bottom, left, right)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        t, b, left, r = self.box
-        return x[..., t : x.shape[-2] - b, left : x.shape[-1] - r]
-
-
-class FlattenNHWC(nn.Module):
-    """Flatten in Keras's order (H, W, C), so the first dense kernel is used as stored."""
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x.permute(0, 2, 3, 1).flatten(1)  # (B, H * W * C)
-
-
-class KerasNet(nn.Module):
-    """A Keras chain as torch: (B, C, H, W) 0..255 -> normalize -> features -> head -> (B, 1)."""
-
-    def __init__(self, normalize: nn.Module, features: nn.Sequential, head: nn.Sequential):
-        super().__init__()
-        self.normalize, self.features, self.head = normalize, features, head
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.head(self.features(self.normalize(x)))
-
-
 @dataclass
 class KerasImport:
     """A converted model with what the file said about it and what was assumed."""
 
-    model: KerasNet
+    model: ChainNet
     input_shape: tuple[int, int, int]  # (C, H, W) the network takes
     normalization: Normalization
     keras_version: str
@@ -464,7 +395,9 @@ def _convert(layers: list[dict], root: Any, path: Path, normalize: str | None) -
         )
     if normalize is not None and lambdas == 0:
         norm = Normalization.parse(normalize)
-    model = KerasNet(Affine(norm), nn.Sequential(*b.features), nn.Sequential(*b.head))
+    model = ChainNet(
+        Affine(norm.scale, norm.offset), nn.Sequential(*b.features), nn.Sequential(*b.head)
+    )
     return model.eval(), input_shape, norm, notes
 
 
