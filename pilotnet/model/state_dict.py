@@ -108,16 +108,14 @@ def parse_activation(text: str) -> nn.Module:
     raise ValueError(f"activation {text!r} is not relu, leaky_relu[:slope], elu or tanh")
 
 
-def _conv_out(n: int, k: int, s: int) -> int:
-    return (n - k) // s + 1
+def _conv_out(n: int, c: nn.Conv2d, axis: int) -> int:
+    pad = c.padding[axis] if isinstance(c.padding, tuple) else 0
+    return (n + 2 * int(pad) - c.kernel_size[axis]) // c.stride[axis] + 1
 
 
 def _flat_size(convs: list[nn.Conv2d], h: int, w: int) -> int:
     for c in convs:
-        h, w = (
-            _conv_out(h, c.kernel_size[0], c.stride[0]),
-            _conv_out(w, c.kernel_size[1], c.stride[1]),
-        )
+        h, w = _conv_out(h, c, 0), _conv_out(w, c, 1)
         if h < 1 or w < 1:
             return -1
     return convs[-1].out_channels * h * w if convs else -1
@@ -125,7 +123,7 @@ def _flat_size(convs: list[nn.Conv2d], h: int, w: int) -> int:
 
 def _out_size(convs: list[nn.Conv2d], n: int, axis: int) -> int:
     for c in convs:
-        n = _conv_out(n, c.kernel_size[axis], c.stride[axis])
+        n = _conv_out(n, c, axis)
         if n < 1:
             return 0
     return n
@@ -166,7 +164,11 @@ def _input_size(convs: list[nn.Conv2d], flat: int, path: Path) -> tuple[tuple[in
 
 
 def _build(
-    layers: list[_Layer], strides: list[int] | None, act: str, path: Path
+    layers: list[_Layer],
+    strides: list[int] | None,
+    act: str,
+    path: Path,
+    paddings: list[int] | None = None,
 ) -> tuple[nn.Module, list[nn.Module], list[nn.Module], list[str]]:
     normalize: nn.Module = nn.Identity()
     features: list[nn.Module] = []
@@ -182,7 +184,8 @@ def _build(
         if layer.kind == "conv":
             out_c, in_c, kh, kw = t["weight"].shape
             s = strides[n_conv] if strides else (2 if kh >= 5 else 1)
-            conv = nn.Conv2d(in_c, out_c, (kh, kw), s, bias="bias" in t)
+            pad = paddings[n_conv] if paddings else 0
+            conv = nn.Conv2d(in_c, out_c, (kh, kw), s, pad, bias="bias" in t)
             features.append(conv)
             n_conv += 1
             if nxt != "bn":
@@ -219,13 +222,25 @@ def load_state_dict_model(
 ) -> StateDictImport:
     """Rebuild a PilotNet-shaped network from a state_dict file; see the module docstring."""
     p = Path(path)
-    sd = read_state_dict(p)
+    return rebuild(read_state_dict(p), p, strides, activation, input_size, normalize)
+
+
+def rebuild(
+    sd: OrderedDict[str, torch.Tensor],
+    p: Path,
+    strides: list[int] | None = None,
+    activation: str | None = None,
+    input_size: tuple[int, int] | None = None,
+    normalize: str | None = None,
+    paddings: list[int] | None = None,
+) -> StateDictImport:
+    """Rebuild from tensors already read (`p` names their file in messages)."""
     layers = _layers(sd, p)
     kinds = [layer.kind for layer in layers]
     last_conv = max((i for i, k in enumerate(kinds) if k == "conv"), default=-1)
     if last_conv < 0 or "linear" not in kinds or kinds.index("linear") < last_conv:
         raise CheckpointError(f"{p}: not a chain of conv layers followed by dense layers ({kinds})")
-    norm_module, features, head, notes = _build(layers, strides, activation or "relu", p)
+    norm_module, features, head, notes = _build(layers, strides, activation or "relu", p, paddings)
     if activation is None:
         notes.append("activation assumed ReLU (the paper's): give activation to say otherwise")
     if normalize is not None:
