@@ -83,3 +83,123 @@ class ChainNet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.head(self.features(self.normalize(x)))
+
+
+# --- a ChainNet as plain data, so a checkpoint rebuilds it without pickled classes -------------
+
+_SIMPLE = {
+    "ReLU": nn.ReLU,
+    "Tanh": nn.Tanh,
+    "Sigmoid": nn.Sigmoid,
+    "SiLU": nn.SiLU,
+    "SELU": nn.SELU,
+    "Softplus": nn.Softplus,
+    "Identity": nn.Identity,
+    "Flatten": nn.Flatten,
+    "FlattenNHWC": FlattenNHWC,
+}
+
+
+def _pair(v: int | tuple[int, ...]) -> list[int]:
+    return [int(v), int(v)] if isinstance(v, int) else [int(x) for x in v]
+
+
+def module_spec(m: nn.Module) -> dict:
+    """One module of a chain as a JSON-able dict; raises ValueError for a module it cannot write."""
+    name = type(m).__name__
+    if name in _SIMPLE and type(m) is _SIMPLE[name]:
+        return {"type": name}
+    if isinstance(m, nn.Conv2d):
+        if m.groups != 1 or _pair(m.dilation) != [1, 1] or isinstance(m.padding, str):
+            raise ValueError(f"cannot write {m}: grouped, dilated or string padding")
+        return {
+            "type": "Conv2d",
+            "in": m.in_channels,
+            "out": m.out_channels,
+            "kernel": _pair(m.kernel_size),
+            "stride": _pair(m.stride),
+            "padding": _pair(m.padding),  # type: ignore[arg-type]
+            "bias": m.bias is not None,
+        }
+    if isinstance(m, nn.Linear):
+        return {
+            "type": "Linear",
+            "in": m.in_features,
+            "out": m.out_features,
+            "bias": m.bias is not None,
+        }
+    if isinstance(m, (nn.BatchNorm1d, nn.BatchNorm2d)):
+        return {"type": name, "n": m.num_features, "eps": m.eps, "affine": m.affine}
+    if isinstance(m, (nn.MaxPool2d, nn.AvgPool2d)):
+        return {
+            "type": name,
+            "kernel": _pair(m.kernel_size),
+            "stride": _pair(m.stride or m.kernel_size),
+        }
+    if isinstance(m, nn.LeakyReLU):
+        return {"type": "LeakyReLU", "slope": m.negative_slope}
+    if isinstance(m, nn.ELU):
+        return {"type": "ELU", "alpha": m.alpha}
+    if isinstance(m, nn.ZeroPad2d):
+        return {"type": "ZeroPad2d", "pad": list(m.padding)}
+    if isinstance(m, Affine):
+        return {"type": "Affine", "scale": m.scale, "offset": m.offset}
+    if isinstance(m, Crop2d):
+        return {"type": "Crop2d", "box": list(m.box)}
+    raise ValueError(f"cannot write a {name} into a chain checkpoint")
+
+
+def module_from_spec(d: dict) -> nn.Module:
+    """The module a `module_spec` dict describes; raises ValueError for an unknown or bad one."""
+    t = d.get("type")
+    try:
+        if t in _SIMPLE:
+            return _SIMPLE[t]()
+        if t == "Conv2d":
+            return nn.Conv2d(
+                d["in"],
+                d["out"],
+                tuple(d["kernel"]),
+                tuple(d["stride"]),
+                tuple(d["padding"]),
+                bias=d["bias"],
+            )
+        if t == "Linear":
+            return nn.Linear(d["in"], d["out"], bias=d["bias"])
+        if t in ("BatchNorm1d", "BatchNorm2d"):
+            return getattr(nn, t)(d["n"], eps=d["eps"], affine=d["affine"])
+        if t in ("MaxPool2d", "AvgPool2d"):
+            return getattr(nn, t)(tuple(d["kernel"]), tuple(d["stride"]))
+        if t == "LeakyReLU":
+            return nn.LeakyReLU(float(d["slope"]))
+        if t == "ELU":
+            return nn.ELU(float(d["alpha"]))
+        if t == "ZeroPad2d":
+            return nn.ZeroPad2d(tuple(int(v) for v in d["pad"]))
+        if t == "Affine":
+            return Affine(d["scale"], d["offset"])
+        if t == "Crop2d":
+            return Crop2d(*(int(v) for v in d["box"]))
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"layer {d!r} is missing or has a bad field ({e})") from None
+    raise ValueError(f"unknown layer type {t!r}")
+
+
+def chain_spec(model: ChainNet) -> dict:
+    """The architecture of a ChainNet as plain data: three lists of module specs."""
+    return {
+        "normalize": [module_spec(model.normalize)],
+        "features": [module_spec(m) for m in model.features],
+        "head": [module_spec(m) for m in model.head],
+    }
+
+
+def chain_from_spec(spec: dict) -> ChainNet:
+    """A ChainNet with fresh weights from `chain_spec` output (load the state_dict after)."""
+    try:
+        (norm,) = (module_from_spec(d) for d in spec["normalize"])
+        features = nn.Sequential(*(module_from_spec(d) for d in spec["features"]))
+        head = nn.Sequential(*(module_from_spec(d) for d in spec["head"]))
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"not a chain architecture ({e})") from None
+    return ChainNet(norm, features, head)
