@@ -13,7 +13,9 @@ import mimetypes
 from functools import lru_cache
 from pathlib import Path
 
-STATIC = Path(__file__).resolve().parents[1] / "static"
+from pilotnet.resources import package_path
+
+STATIC = package_path("app.static")  # static/ in the repository
 
 
 def static_path(name: str) -> Path:

@@ -7,10 +7,11 @@ import time
 from pathlib import Path
 
 from pilotnet.options import UNTRAINED
+from pilotnet.resources import package_path
 
 __all__ = ["BUNDLED_RECORDINGS", "serve"]
 
-BUNDLED_RECORDINGS = Path(__file__).resolve().parents[2] / "recordings"
+BUNDLED_RECORDINGS = package_path("pilotnet.recordings")  # recordings/ in the repository
 
 
 def _megabytes(text: str) -> int:

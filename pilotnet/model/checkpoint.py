@@ -23,10 +23,11 @@ from pilotnet.errors import CheckpointError
 from pilotnet.model.network import PilotNet, PilotNetConfig
 from pilotnet.model.preprocess import COLOR_SPACE, INPUT_HEIGHT, INPUT_WIDTH, Roi
 from pilotnet.options import UNTRAINED, UNTRAINED_SEED
+from pilotnet.resources import package_path
 
 FORMAT = "pilotnet-checkpoint"
 VERSION = 1
-SHIPPED_MODEL = Path(__file__).resolve().parents[1] / "weights" / "pilotnet.pt"
+SHIPPED_MODEL = package_path("pilotnet", "weights", "pilotnet.pt")
 
 
 @dataclass

@@ -1,0 +1,1 @@
+"""The bundled drive logs, installed as the data package `pilotnet.recordings` (see pyproject.toml)."""
