@@ -111,8 +111,8 @@ def load_checkpoint(path: str | os.PathLike | None = None) -> Checkpoint:
 def load_model(path: str | os.PathLike | None = None) -> PilotNet:
     """The model of a checkpoint in eval mode (`None`: the shipped model), its ROI as `model.roi`."""
     ckpt = load_checkpoint(path)
-    ckpt.model.roi = ckpt.roi  # type: ignore[attr-defined]
-    ckpt.model.provenance = ckpt.provenance  # type: ignore[attr-defined]
+    ckpt.model.roi = ckpt.roi
+    ckpt.model.provenance = ckpt.provenance
     return ckpt.model
 
 
@@ -121,8 +121,8 @@ def untrained_model(seed: int = UNTRAINED_SEED) -> PilotNet:
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         model = PilotNet().eval()
-    model.roi = Roi()  # type: ignore[attr-defined]
-    model.provenance = {"data": f"none: untrained, torch.manual_seed({seed})"}  # type: ignore[attr-defined]
+    model.roi = Roi()
+    model.provenance = {"data": f"none: untrained, torch.manual_seed({seed})"}
     return model
 
 

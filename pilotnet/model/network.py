@@ -15,6 +15,8 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import nn
 
+from pilotnet.model.roi import Roi
+
 
 @dataclass(frozen=True)
 class ConvSpec:
@@ -75,6 +77,10 @@ class Normalize(nn.Module):
 
 class PilotNet(nn.Module):
     """PilotNet: (B, 3, 66, 200) YUV planes with values 0..255 -> (B, 1) inverse turning radius (1/m)."""
+
+    # Set by load_model and untrained_model: the ROI it reads and where its weights came from.
+    roi: Roi
+    provenance: dict
 
     def __init__(self, config: PilotNetConfig | None = None):
         super().__init__()

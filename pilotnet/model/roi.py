@@ -39,7 +39,7 @@ class Roi:
 
     @classmethod
     def from_pixels(
-        cls, x: int, y: int, w: int, h: int, frame_width: int, frame_height: int
+        cls, x: float, y: float, w: float, h: float, frame_width: int, frame_height: int
     ) -> Roi:
         return cls(x / frame_width, y / frame_height, w / frame_width, h / frame_height)
 
@@ -58,7 +58,8 @@ class Roi:
             return cls(*vals)
         if frame_width is None or frame_height is None:
             raise ValueError(f"ROI '{text}' is in pixels but the frame size is unknown")
-        return cls.from_pixels(*vals, frame_width, frame_height)
+        x, y, w, h = vals
+        return cls.from_pixels(x, y, w, h, frame_width, frame_height)
 
     def to_dict(self) -> dict:
         return asdict(self)

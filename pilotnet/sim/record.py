@@ -68,6 +68,7 @@ def drive(
         if sim.done:
             break
         kappa = person.steer(sim.pose, sim.s, sim.speed)
+        assert step.frame is not None  # the simulation renders every step unless told not to
         yield DriveFrame(
             index=k,
             t=step.t,

@@ -398,6 +398,38 @@ class Renderer:
 
     def _scene(self, pose: Pose, s_car: float, t: float) -> dict | None:
         """The things in view with their boxes in camera coordinates, farthest first (vectorised)."""
+        view = self._things_in_view(pose, s_car, t)
+        if view is None:
+            return None
+        things, order, vx, vy, yaws, dist = view
+        items = []
+        lo: list[tuple] = []
+        hi: list[tuple] = []
+        col: list[tuple] = []
+        roof: list[tuple] = []
+        rear_only: list[bool] = []
+        for i in order:
+            th = things[i]
+            boxes = _thing_boxes(th, detail=dist[i] < _DETAIL_M)
+            b0 = len(lo)
+            for b in boxes:
+                lo.append(b[0])
+                hi.append(b[1])
+                col.append(b[2])
+                roof.append(b[3] if len(b) > 3 else b[2])
+                rear_only.append(len(b) > 4 and b[4] == "rear")
+            items.append(
+                (th, float(vx[i]), float(vy[i]), float(yaws[i]), float(dist[i]), b0, len(lo))
+            )
+        sun = self._sun_in_car(pose)
+        scene: dict = {"items": items, "sun": sun}
+        if lo:
+            scene.update(self._project_boxes(items, lo, hi, col, roof, rear_only, sun))
+        return scene
+
+    def _things_in_view(self, pose: Pose, s_car: float, t: float) -> tuple | None:
+        """(things, the indices of those in view farthest first, their car-frame x, y, yaw and
+        distance), or None when nothing is in view."""
         w, cam = self.world, self.camera
         things = w.things_between(s_car - 15.0, s_car + MAX_DISTANCE_M * 1.3, t)
         if not things:
@@ -422,69 +454,61 @@ class Renderer:
         yaws = (
             h - pose.yaw + np.array([th.yaw + (math.pi if th.speed < 0 else 0.0) for th in things])
         )
-        items = []
-        lo, hi, col, roof, rear_only = [], [], [], [], []
-        for i in order:
-            th = things[i]
-            boxes = _thing_boxes(th, detail=dist[i] < _DETAIL_M)
-            b0 = len(lo)
-            for b in boxes:
-                lo.append(b[0])
-                hi.append(b[1])
-                col.append(b[2])
-                roof.append(b[3] if len(b) > 3 else b[2])
-                rear_only.append(len(b) > 4 and b[4] == "rear")
-            items.append(
-                (th, float(vx[i]), float(vy[i]), float(yaws[i]), float(dist[i]), b0, len(lo))
-            )
-        scene = {"items": items, "sun": self._sun_in_car(pose)}
-        if lo:
-            nb = len(lo)
-            owner = np.zeros(nb, np.int64)
-            for j, it in enumerate(items):
-                owner[it[5] : it[6]] = j
-            bx = np.array([it[1] for it in items])[owner]
-            by = np.array([it[2] for it in items])[owner]
-            byaw = np.array([it[3] for it in items])[owner]
-            bdist = np.array([it[4] for it in items])[owner]
-            corners = _box_corners(np.array(lo), np.array(hi))  # (B, 8, 3) object frame
-            cb, sb = np.cos(byaw)[:, None], np.sin(byaw)[:, None]
-            car = np.empty_like(corners)
-            car[..., 0] = cb * corners[..., 0] - sb * corners[..., 1] + bx[:, None]
-            car[..., 1] = sb * corners[..., 0] + cb * corners[..., 1] + by[:, None]
-            car[..., 2] = corners[..., 2]
-            pc = (car - [0.0, 0.0, cam.mount_height_m]) @ self._cam_rot.T  # (B, 8, 3) camera frame
-            z = pc[..., 2]
-            zs = np.where(z > NEAR_M, z, 1.0)
-            uv = np.stack(
-                [cam.cx + cam.fx * pc[..., 0] / zs, cam.cy + cam.fy * pc[..., 1] / zs], -1
-            )
-            # Faces: visibility, light, colour (fogged).
-            nrm = np.empty((nb, 6, 3))
-            nrm[..., 0] = cb * _NORMALS[:, 0] - sb * _NORMALS[:, 1]
-            nrm[..., 1] = sb * _NORMALS[:, 0] + cb * _NORMALS[:, 1]
-            nrm[..., 2] = _NORMALS[:, 2]
-            centre = car[:, _FACES].mean(2)  # (B, 6, 3)
-            to_face = centre - [0.0, 0.0, cam.mount_height_m]
-            visible = (nrm * to_face).sum(-1) < 0  # (B, 6)
-            # Lights on a vehicle's back show only their rear face (the others lie inside the body).
-            visible[np.array(rear_only), 1:] = False
-            sun = scene["sun"]
-            li = w.lighting
-            light = 0.62 + 0.38 * np.clip(nrm @ sun, 0, 1) * min(1.0, li.shadow / 0.45)
-            light[:, _TOP] += 0.1
-            base = np.where(
-                np.arange(6)[None, :, None] == _TOP, np.array(roof)[:, None], np.array(col)[:, None]
-            )
-            rgb = self._shade(base) * light[..., None]
-            fog = self._fog(bdist)[:, None, None]
-            rgb = rgb * (1 - fog) + fog * np.asarray(li.haze, np.float32)
-            zf = z[:, _FACES]  # (B, 6, 4)
-            scene.update(
-                pc=pc, uv=uv, z=z, visible=visible, rgb=np.clip(rgb, 0, 255),
-                face_front=(zf > NEAR_M).all(-1), face_any=(zf > NEAR_M).any(-1),
-            )  # fmt: skip
-        return scene
+        return things, order, vx, vy, yaws, dist
+
+    def _project_boxes(
+        self,
+        items: list[tuple],
+        lo: list[tuple],
+        hi: list[tuple],
+        col: list[tuple],
+        roof: list[tuple],
+        rear_only: list[bool],
+        sun: np.ndarray,
+    ) -> dict[str, np.ndarray]:
+        """The boxes' corners in the camera (pc, uv, z) and their faces' visibility and colour."""
+        cam, li = self.camera, self.world.lighting
+        nb = len(lo)
+        owner = np.zeros(nb, np.int64)
+        for j, it in enumerate(items):
+            owner[it[5] : it[6]] = j
+        bx = np.array([it[1] for it in items])[owner]
+        by = np.array([it[2] for it in items])[owner]
+        byaw = np.array([it[3] for it in items])[owner]
+        bdist = np.array([it[4] for it in items])[owner]
+        corners = _box_corners(np.array(lo), np.array(hi))  # (B, 8, 3) object frame
+        cb, sb = np.cos(byaw)[:, None], np.sin(byaw)[:, None]
+        car = np.empty_like(corners)
+        car[..., 0] = cb * corners[..., 0] - sb * corners[..., 1] + bx[:, None]
+        car[..., 1] = sb * corners[..., 0] + cb * corners[..., 1] + by[:, None]
+        car[..., 2] = corners[..., 2]
+        pc = (car - [0.0, 0.0, cam.mount_height_m]) @ self._cam_rot.T  # (B, 8, 3) camera frame
+        z = pc[..., 2]
+        zs = np.where(z > NEAR_M, z, 1.0)
+        uv = np.stack([cam.cx + cam.fx * pc[..., 0] / zs, cam.cy + cam.fy * pc[..., 1] / zs], -1)
+        # Faces: visibility, light, colour (fogged).
+        nrm = np.empty((nb, 6, 3))
+        nrm[..., 0] = cb * _NORMALS[:, 0] - sb * _NORMALS[:, 1]
+        nrm[..., 1] = sb * _NORMALS[:, 0] + cb * _NORMALS[:, 1]
+        nrm[..., 2] = _NORMALS[:, 2]
+        centre = car[:, _FACES].mean(2)  # (B, 6, 3)
+        to_face = centre - [0.0, 0.0, cam.mount_height_m]
+        visible = (nrm * to_face).sum(-1) < 0  # (B, 6)
+        # Lights on a vehicle's back show only their rear face (the others lie inside the body).
+        visible[np.array(rear_only), 1:] = False
+        light = 0.62 + 0.38 * np.clip(nrm @ sun, 0, 1) * min(1.0, li.shadow / 0.45)
+        light[:, _TOP] += 0.1
+        base = np.where(
+            np.arange(6)[None, :, None] == _TOP, np.array(roof)[:, None], np.array(col)[:, None]
+        )
+        rgb = self._shade(base) * light[..., None]
+        fog = self._fog(bdist)[:, None, None]
+        rgb = rgb * (1 - fog) + fog * np.asarray(li.haze, np.float32)
+        zf = z[:, _FACES]  # (B, 6, 4)
+        return dict(
+            pc=pc, uv=uv, z=z, visible=visible, rgb=np.clip(rgb, 0, 255),
+            face_front=(zf > NEAR_M).all(-1), face_any=(zf > NEAR_M).any(-1),
+        )  # fmt: skip
 
     def _sun_in_car(self, pose: Pose) -> np.ndarray:
         li = self.world.lighting

@@ -74,13 +74,19 @@ def _centreline(rng, length_m: float, **profile) -> Centreline:
     return Centreline.from_curvature(k, DS, heading0=float(rng.uniform(-math.pi, math.pi)))
 
 
+def _rgb(values) -> tuple[int, int, int]:
+    """Three numbers as an 8-bit colour (each truncated to an int)."""
+    r, g, b = (int(c) for c in values)
+    return r, g, b
+
+
 def _plants(rng, length_m, d_lo, d_hi, spacing, tree_share=0.5, start=0.0) -> list[Thing]:
     """Trees and bushes at random gaps (exponential around `spacing`) with d in [d_lo, d_hi]."""
     out, s = [], start + float(rng.uniform(0, spacing))
     while s < length_m:
         d = float(rng.uniform(d_lo, d_hi))
         green = np.array([62, 104, 48]) * rng.uniform(0.7, 1.2, 3) * rng.uniform(0.8, 1.15)
-        color = tuple(int(c) for c in np.clip(green, 0, 255))
+        color = _rgb(np.clip(green, 0, 255))
         if rng.random() < tree_share:
             r = float(rng.uniform(1.3, 3.0))
             out.append(Thing("tree", s, d, (r, r, float(rng.uniform(4.5, 9.0))), color))
@@ -211,7 +217,7 @@ def _no_markings_parked_cars(rng, length_m):
 
 def _grass_edge(rng, length_m):
     speed = 10.0
-    terrain = tuple(int(c) for c in np.array([86, 122, 58]) * rng.uniform(0.8, 1.15, 3))
+    terrain = _rgb(np.array([86, 122, 58]) * rng.uniform(0.8, 1.15, 3))
     style = RoadStyle(
         lane_width=3.1,
         lanes_left=1,
@@ -338,8 +344,8 @@ def _mixed_random(rng, length_m):
         edge=edge,
         edge_width_m={"curb": 0.25, "gravel": float(rng.uniform(0.5, 1.5)), "grass": 0.5}[edge],
         sidewalk_m=float(rng.uniform(1.0, 2.5)) if edge == "curb" else 0.0,
-        asphalt=tuple(int(c) for c in np.full(3, rng.uniform(70, 115)) + rng.uniform(-4, 4, 3)),
-        terrain=tuple(int(c) for c in np.array([86, 122, 58]) * rng.uniform(0.7, 1.25, 3)),
+        asphalt=_rgb(np.full(3, rng.uniform(70, 115)) + rng.uniform(-4, 4, 3)),
+        terrain=_rgb(np.array([86, 122, 58]) * rng.uniform(0.7, 1.25, 3)),
         wear=float(rng.uniform(0.1, 1.0)),
     )
     re, le = style.right_edge, style.left_edge
