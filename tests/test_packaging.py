@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -65,6 +64,14 @@ def built(tmp_path_factory):
     return wheel, done.stdout + done.stderr
 
 
+def _outer_site_packages() -> list[str]:
+    """This interpreter's package folders in path order (its own, and any a .pth file added), never
+    a source tree."""
+    found = [sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]]
+    found += [p for p in sys.path if Path(p).name in ("site-packages", "dist-packages")]
+    return [p for i, p in enumerate(found) if p not in found[:i] and Path(p).is_dir()]
+
+
 @pytest.fixture(scope="module")
 def venv(built, tmp_path_factory):
     """A new virtual environment with the wheel installed and this interpreter's packages visible."""
@@ -83,8 +90,7 @@ def venv(built, tmp_path_factory):
         ).stdout.strip()
     )
     # Added after the install, so pip never saw (or touched) this interpreter's packages.
-    outer = {sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]}
-    (site / "zz-outer-packages.pth").write_text("\n".join(sorted(outer)) + "\n")
+    (site / "zz-outer-packages.pth").write_text("\n".join(_outer_site_packages()) + "\n")
     return env_dir, site
 
 
@@ -186,11 +192,7 @@ def test_installed_pilotnet_demo_serves_the_bundled_recordings_with_the_shipped_
             if line.startswith("PilotNet explorer:"):
                 break
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        proc.kill()  # a server has nothing to save; SIGINT may be ignored where tests run
+        proc.wait()
     out = "".join(lines)
     assert f"({n_bundled} of {n_bundled} recordings, model: shipped model" in out, out
