@@ -2,8 +2,9 @@
 
 Prints a Markdown table: median milliseconds per call and the ratio to the forward pass measured
 in the same run (this machine is shared and noisy; ratios travel better than milliseconds). Rows:
-forward alone, forward + VisualBackProp (this project's separable implementation), the same with a
-straightforward ConvTranspose2d chain (the usual port, for reference), and the comparison methods.
+forward alone, then every method of the registry (`pilotnet.explain.methods.REGISTRY`, by its
+label), each built once for the model and called per batch as the explorer does, then, for
+reference, VisualBackProp as a straightforward ConvTranspose2d chain (the usual port).
 
     python benchmarks/bench_saliency.py [--repeats 30] [--batches 1 64]
 """
@@ -18,7 +19,8 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
-from pilotnet import PilotNet, visual_backprop
+from pilotnet import PilotNet
+from pilotnet.explain.methods import REGISTRY
 from pilotnet.explain.visualbackprop import conv_relu_layers, normalize_per_image
 
 
@@ -70,26 +72,16 @@ def measure_interleaved(fns: dict[str, Callable[[], object]], repeats: int) -> d
 
 
 def methods(model: nn.Module) -> dict[str, Callable[[torch.Tensor], object]]:
+    """Row label -> the call it times: forward, every registered method, the reference chain."""
+
     def forward(x):
         with torch.no_grad():
             return model(x)
 
-    table: dict[str, Callable[[torch.Tensor], object]] = {
-        "forward alone": forward,
-        "forward + VisualBackProp": lambda x: visual_backprop(model, x),
-        "forward + VBP, ConvTranspose2d chain": lambda x: convtranspose_vbp(model, x),
-    }
-    try:
-        from pilotnet.explain.saliency import compute_saliency
-
-        for name, label in [
-            ("gradient", "input-gradient saliency"),
-            ("gradcam", "Grad-CAM (last conv)"),
-            ("integrated_gradients", "integrated gradients"),
-        ]:
-            table[label] = lambda x, n=name: compute_saliency(model, x, n)
-    except ImportError:
-        pass
+    table: dict[str, Callable[[torch.Tensor], object]] = {"forward alone": forward}
+    for spec in REGISTRY.values():
+        table[spec.label] = spec.cls(model).attribute
+    table["VisualBackProp, ConvTranspose2d chain"] = lambda x: convtranspose_vbp(model, x)
     return table
 
 
@@ -119,14 +111,11 @@ def main() -> None:
             f"{per_batch[b]:.2f} | {per_batch[b] / fwd[b]:.2f}" for b in args.batches
         )
         print(f"| {name} | {cells} |")
-    if "input-gradient saliency" in results:
-        for b in args.batches:
-            vbp = results["forward + VisualBackProp"][b]
-            grad = results["input-gradient saliency"][b]
-            print(
-                f"\nbatch {b}: VisualBackProp costs {vbp / grad:.2f}x an input-gradient map", end=""
-            )
-        print()
+    vbp, grad = REGISTRY["visualbackprop"].label, REGISTRY["gradient"].label
+    for b in args.batches:
+        ratio = results[vbp][b] / results[grad][b]
+        print(f"\nbatch {b}: {vbp} costs {ratio:.2f}x an input-gradient map", end="")
+    print()
 
 
 if __name__ == "__main__":

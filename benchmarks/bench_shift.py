@@ -1,6 +1,7 @@
 """Cost of one shift test (3 curves x 21 shifts, one batch) per fill and saliency method, in one run.
 
-Runs `shift_test` on the bundled road photo (960x540, default ROI) and on a 320x180 copy, and
+Runs `shift_test` on the bundled road photo (960x540, default ROI) with every method of the
+registry (`pilotnet.options.METHODS`) and, for the default method, every fill and a 320x180 copy;
 prints a Markdown table: median seconds per shift test and the ratio to a single forward pass of
 the 63-image batch measured in the same run (the machine is shared; ratios travel better).
 
@@ -21,6 +22,7 @@ import torch
 from pilotnet.explain.shift import DEFAULT_SHIFTS, shift_test
 from pilotnet.model.network import PilotNet
 from pilotnet.model.preprocess import Roi, to_network_input
+from pilotnet.options import DEFAULT_FILL, DEFAULT_METHOD, FILLS, METHODS
 
 DEMO = Path(__file__).resolve().parents[1] / "static" / "demo_road.jpg"
 
@@ -54,14 +56,9 @@ def main() -> None:
     print(f"torch threads: {torch.get_num_threads()}; {n}-image forward pass: {fwd * 1e3:.1f} ms\n")
     print("| frame | method | fill | s per shift test | x forward of the batch |")
     print("|---|---|---|---:|---:|")
-    cases = [
-        (big, "visualbackprop", "inpaint"),
-        (big, "visualbackprop", "original"),
-        (big, "gradient", "inpaint"),
-        (big, "integrated_gradients", "inpaint"),
-        (small, "visualbackprop", "inpaint"),
-        (small, "visualbackprop", "original"),
-    ]
+    cases = [(big, m, DEFAULT_FILL) for m in METHODS]
+    cases += [(big, DEFAULT_METHOD, f) for f in FILLS if f != DEFAULT_FILL]
+    cases += [(small, DEFAULT_METHOD, f) for f in FILLS]
     for frame, method, fill in cases:
         t = median_s(
             lambda f=frame, m=method, fl=fill: shift_test(model, f, method=m, fill=fl), args.repeats

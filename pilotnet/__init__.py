@@ -26,9 +26,9 @@ _EXPORTS = {
     "Frame": "pilotnet.logs.reader",
     "Recording": "pilotnet.logs.reader",
     "open_recording": "pilotnet.logs.reader",
-    "METHODS": "pilotnet.explain.saliency",
+    "METHODS": "pilotnet.options",
     "SaliencyResult": "pilotnet.explain.saliency",
-    "compute_saliency": "pilotnet.explain.saliency",
+    "compute_saliency": "pilotnet.explain.methods",
     "ShiftTestResult": "pilotnet.explain.shift",
     "shift_test": "pilotnet.explain.shift",
     "VisualBackPropResult": "pilotnet.explain.visualbackprop",
@@ -37,7 +37,8 @@ _EXPORTS = {
 
 if TYPE_CHECKING:
     from pilotnet.errors import CheckpointError, PilotNetError, RecordingError
-    from pilotnet.explain.saliency import METHODS, SaliencyResult, compute_saliency
+    from pilotnet.explain.methods import compute_saliency
+    from pilotnet.explain.saliency import SaliencyResult
     from pilotnet.explain.shift import ShiftTestResult, shift_test
     from pilotnet.explain.visualbackprop import VisualBackPropResult, visual_backprop
     from pilotnet.logs.reader import CorruptFrameError, Frame, Recording, open_recording
@@ -46,6 +47,7 @@ if TYPE_CHECKING:
     from pilotnet.model.network import PilotNet, PilotNetConfig, count_parameters
     from pilotnet.model.preprocess import to_network_input
     from pilotnet.model.roi import Roi
+    from pilotnet.options import METHODS
 
 
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from pilotnet.atomic import write_atomically
 from pilotnet.errors import PilotNetError
+from pilotnet.options import METHODS, Method, check_choice
 
 
 def register(subparsers) -> None:
@@ -34,8 +35,8 @@ def register(subparsers) -> None:
     p.add_argument("--saliency-frames", type=int, default=0, help="labelled frames for saliency")
     p.add_argument(
         "--methods",
-        default="visualbackprop,gradient,gradcam,integrated_gradients",
-        help="saliency methods, comma-separated",
+        default=",".join(METHODS),
+        help=f"saliency methods, comma-separated, of {', '.join(METHODS)} (default: all)",
     )
     p.add_argument("--every", type=int, default=1, help="open loop on every n-th frame")
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
@@ -54,6 +55,11 @@ def write_text(path: Path, text: str, overwrite: bool) -> None:
     write_atomically(path, lambda tmp: tmp.write_text(text))
 
 
+def parse_methods(text: str) -> list[Method]:
+    """The comma-separated --methods value as method names; a one-line error naming a bad one."""
+    return [check_choice(m, METHODS, "--methods: each method") for m in text.split(",") if m]
+
+
 def run(args: argparse.Namespace) -> int:
     from pilotnet.commands.train import find_recordings
     from pilotnet.model.checkpoint import load_model
@@ -64,8 +70,8 @@ def run(args: argparse.Namespace) -> int:
     for out in (args.json, args.markdown):
         if out is not None and out.exists() and not args.overwrite:
             raise PilotNetError(f"{out}: already exists (pass --overwrite to replace it)")
+    methods = parse_methods(args.methods)
     model = load_model(args.model)
-    methods = [m for m in args.methods.split(",") if m]
     results: dict = {
         "model": str(args.model or "shipped"),
         "provenance": getattr(model, "provenance", {}),

@@ -13,7 +13,7 @@ import argparse
 from pathlib import Path
 
 from pilotnet.errors import PilotNetError
-from pilotnet.options import METHODS, UNTRAINED
+from pilotnet.options import DEFAULT_METHOD, METHODS, UNTRAINED
 
 KINDS = ("monitor", "figures", "video", "analysed")
 
@@ -34,7 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"checkpoint (default: the shipped model; '{UNTRAINED}': seeded random weights)",
     )
     p.add_argument(
-        "--method", default="visualbackprop", help="saliency method (default visualbackprop)"
+        "--method", default=DEFAULT_METHOD, help=f"saliency method, one of {', '.join(METHODS)}"
     )
     p.add_argument("--frame", type=int, default=0, help="frame for monitor and figures (default 0)")
     p.add_argument(

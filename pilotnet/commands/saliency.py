@@ -11,8 +11,11 @@ import numpy as np
 from pilotnet.errors import PilotNetError
 from pilotnet.options import (
     AXES,
+    DEFAULT_AXIS,
     DEFAULT_CLASS1_SHARE,
     DEFAULT_DILATION_PX,
+    DEFAULT_FILL,
+    DEFAULT_METHOD,
     FILLS,
     METHODS,
     UNTRAINED,
@@ -47,10 +50,12 @@ def register(subparsers) -> None:
     p.add_argument(
         "--out", type=Path, default=None, help="output folder (default: saliency-IMAGESTEM)"
     )
-    p.add_argument("--method", choices=METHODS, default="visualbackprop", help="saliency method")
+    p.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD, help="saliency method")
     p.add_argument("--format", default="png,svg,pdf", help="figure formats, comma-separated")
-    p.add_argument("--fill", choices=FILLS, default="inpaint", help="what fills uncovered pixels")
-    p.add_argument("--axis", choices=AXES, default="x", help="shift direction")
+    p.add_argument(
+        "--fill", choices=FILLS, default=DEFAULT_FILL, help="what fills uncovered pixels"
+    )
+    p.add_argument("--axis", choices=AXES, default=DEFAULT_AXIS, help="shift direction")
     p.add_argument("--max-shift", type=int, default=40, help="largest shift in frame pixels")
     p.add_argument("--step", type=int, default=4, help="shift step in frame pixels")
     p.add_argument(

@@ -34,6 +34,7 @@ from pilotnet.explain.shift import (
 )
 from pilotnet.explain.visualbackprop import VisualBackPropResult, visual_backprop
 from pilotnet.model.preprocess import Roi, crop_resize, to_network_input
+from pilotnet.options import DEFAULT_AXIS, DEFAULT_FILL, DEFAULT_METHOD, Axis, Fill, Method
 
 FORMATS = ("png", "svg", "pdf")
 NAMES = {
@@ -109,7 +110,7 @@ def mask_creation_figure(
 
 
 def salient_objects_figure(
-    frame: np.ndarray, mask_frame: np.ndarray, roi: Roi, method: str = "visualbackprop"
+    frame: np.ndarray, mask_frame: np.ndarray, roi: Roi, method: str = DEFAULT_METHOD
 ) -> Figure:
     """Figure 4: the camera frame with its ROI, and the saliency mask laid over the frame."""
     h, w = frame.shape[:2]
@@ -259,12 +260,12 @@ def report_figures(
     frame: np.ndarray,
     out_dir: str | os.PathLike,
     roi: Roi | None = None,
-    method: str = "visualbackprop",
+    method: Method = DEFAULT_METHOD,
     formats: str | Iterable[str] = FORMATS,
     shifts: Iterable[int] = DEFAULT_SHIFTS,
     dilation_px: int = DEFAULT_DILATION_PX,
-    fill: str = "inpaint",
-    axis: str = "x",
+    fill: Fill = DEFAULT_FILL,
+    axis: Axis = DEFAULT_AXIS,
     class1_share: float = DEFAULT_CLASS1_SHARE,
     overwrite: bool = False,
 ) -> ReportFiles:

@@ -1,7 +1,8 @@
-"""Saliency maps from several methods with one result shape, so the shift test can compare them.
+"""The comparison methods (input gradient, Grad-CAM, integrated gradients) and their result type.
 
 Every method returns a mask the size of the network input, `(B, 1, H, W)` min-max normalised to
-[0, 1] per image, and the model's output for the same batch:
+[0, 1] per image, and the model's output for the same batch. `pilotnet.explain.methods` wraps each
+of them, and VisualBackProp, as a class built once per model and names them in its registry:
 
 - "visualbackprop": the paper's method (`pilotnet.explain.visualbackprop`), one forward pass, unsigned.
 - "gradient": input-gradient saliency (Simonyan et al. 2014), `a = dy/dx` per YUV plane.
@@ -28,19 +29,28 @@ parameter `.grad` fields and grad mode are left as they were, and hooks are remo
 
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pilotnet.explain.visualbackprop import conv_relu_layers, normalize_per_image, visual_backprop
-from pilotnet.options import DEFAULT_METHOD, METHODS
+from pilotnet._lazy import lazy_exports
+from pilotnet.explain.hooks import layer_outputs
+from pilotnet.explain.visualbackprop import conv_relu_layers, normalize_per_image
+from pilotnet.options import DEFAULT_METHOD as DEFAULT_METHOD  # re-exported, see below
+from pilotnet.options import METHODS as METHODS
+from pilotnet.options import SIGNS, Method, Sign
 
-SIGNS = ("abs", "positive", "negative")
 IG_STEPS = 32  # midpoint-rule steps; sum(attr) matches f(x) - f(b) to about 1-2% on PilotNet
 IG_CHUNK = 256  # interpolated images per forward/backward pass, bounds memory for big batches
+
+# The registry's names stay importable from here, where they were: METHODS and DEFAULT_METHOD
+# (above, from pilotnet.options) and compute_saliency, which lives in pilotnet.explain.methods.
+# methods.py imports this module, so that one is looked up on first use, not imported here.
+__getattr__, __dir__ = lazy_exports(
+    __name__, {"compute_saliency": "pilotnet.explain.methods"}, globals()
+)
 
 
 @dataclass
@@ -49,7 +59,7 @@ class SaliencyResult:
 
     mask: torch.Tensor  # (B, 1, H, W) in [0, 1] per image, H, W = the network input's size
     output: torch.Tensor  # (B, 1) the model's prediction on the batch
-    method: str
+    method: Method
     # (B, 1, h, w) before normalisation: input size for the gradient methods, feature size for
     # Grad-CAM (before upsampling) and VisualBackProp (its lowest intermediate mask, 31x98).
     raw: torch.Tensor
@@ -63,7 +73,7 @@ def black_baseline(x: torch.Tensor) -> torch.Tensor:
     return b
 
 
-def apply_sign(signed: torch.Tensor, magnitude: torch.Tensor, sign: str) -> torch.Tensor:
+def apply_sign(signed: torch.Tensor, magnitude: torch.Tensor, sign: Sign) -> torch.Tensor:
     """Pick the evidence to show: |.| summed over planes, or the positive or negative part."""
     if sign == "abs":
         return magnitude
@@ -71,10 +81,10 @@ def apply_sign(signed: torch.Tensor, magnitude: torch.Tensor, sign: str) -> torc
         return signed.clamp_min(0)
     if sign == "negative":
         return (-signed).clamp_min(0)
-    raise ValueError(f"sign must be one of {SIGNS}, not {sign!r}")
+    raise ValueError(f"sign must be one of {', '.join(SIGNS)}, not {sign!r}")
 
 
-def _pixel_map(attr: torch.Tensor, sign: str) -> torch.Tensor:
+def _pixel_map(attr: torch.Tensor, sign: Sign) -> torch.Tensor:
     """(B, C, H, W) per-plane attribution -> (B, 1, H, W) per-pixel map under `sign`."""
     signed = attr.sum(1, keepdim=True)  # (B, 1, H, W)
     magnitude = attr.abs().sum(1, keepdim=True)  # (B, 1, H, W)
@@ -90,7 +100,7 @@ def input_gradient(model: nn.Module, x: torch.Tensor) -> tuple[torch.Tensor, tor
     return grad, y.detach()  # (B, C, H, W), (B, 1)
 
 
-def gradient_saliency(model: nn.Module, x: torch.Tensor, sign: str = "abs") -> SaliencyResult:
+def gradient_saliency(model: nn.Module, x: torch.Tensor, sign: Sign = "abs") -> SaliencyResult:
     """Input-gradient saliency: the per-pixel sensitivity of the steering output."""
     grad, y = input_gradient(model, x)
     raw = _pixel_map(grad, sign)
@@ -100,7 +110,7 @@ def gradient_saliency(model: nn.Module, x: torch.Tensor, sign: str = "abs") -> S
 def integrated_gradients(
     model: nn.Module,
     x: torch.Tensor,
-    sign: str = "abs",
+    sign: Sign = "abs",
     baseline: torch.Tensor | None = None,
     steps: int | None = None,
 ) -> SaliencyResult:
@@ -124,44 +134,21 @@ def integrated_gradients(
     return SaliencyResult(normalize_per_image(raw), y, "integrated_gradients", raw)
 
 
-def grad_cam(model: nn.Module, x: torch.Tensor, sign: str = "abs") -> SaliencyResult:
-    """Grad-CAM on the output of the last Conv2d + ReLU layer, upsampled to the input size."""
-    _conv, relu = conv_relu_layers(model)[-1]
-    acts: list[torch.Tensor] = []
-    caller = threading.get_ident()  # hooks fire for every thread: keep only this call's pass
-    hook = relu.register_forward_hook(
-        lambda _m, _i, out: acts.append(out) if threading.get_ident() == caller else None
-    )
-    try:
-        with torch.enable_grad():
-            xi = x.detach().clone().requires_grad_(True)  # so the graph reaches the layer
-            y = model(xi)  # (B, 1)
-            if len(acts) != 1:
-                raise RuntimeError(f"expected the last conv layer to run once, it ran {len(acts)}x")
-            (grad,) = torch.autograd.grad(y.sum(), acts[0])  # (B, K, h, w)
-    finally:
-        hook.remove()
+def grad_cam(
+    model: nn.Module, x: torch.Tensor, sign: Sign = "abs", layer: nn.Module | None = None
+) -> SaliencyResult:
+    """Grad-CAM on the output of `layer` (default: the last Conv2d's ReLU), upsampled to the input."""
+    if layer is None:
+        layer = conv_relu_layers(model)[-1][1]
+    with torch.enable_grad(), layer_outputs([layer]) as acts:
+        xi = x.detach().clone().requires_grad_(True)  # so the graph reaches the layer
+        y = model(xi)  # (B, 1)
+        if len(acts) != 1:
+            raise RuntimeError(f"expected the Grad-CAM layer to run once, it ran {len(acts)}x")
+        (grad,) = torch.autograd.grad(y.sum(), acts[0])  # (B, K, h, w)
     act = acts[0].detach()  # (B, K, h, w)
     alpha = grad.mean(dim=(2, 3), keepdim=True)  # (B, K, 1, 1)
     cam = (alpha * act).sum(1, keepdim=True)  # (B, 1, h, w), signed
     raw = apply_sign(cam, cam.abs(), sign)
     up = F.interpolate(raw, size=tuple(x.shape[-2:]), mode="bilinear", align_corners=False)
     return SaliencyResult(normalize_per_image(up), y.detach(), "gradcam", raw)
-
-
-def compute_saliency(
-    model: nn.Module, x: torch.Tensor, method: str = DEFAULT_METHOD, sign: str = "abs"
-) -> SaliencyResult:
-    """Saliency of network inputs `x` (B, C, H, W) by `method` (one of METHODS): mask (B, 1, H, W)."""
-    if sign not in SIGNS:
-        raise ValueError(f"sign must be one of {SIGNS}, not {sign!r}")
-    if method == "visualbackprop":
-        vbp = visual_backprop(model, x)
-        return SaliencyResult(vbp.mask, vbp.output, method, vbp.intermediate[0])
-    if method == "gradient":
-        return gradient_saliency(model, x, sign)
-    if method == "gradcam":
-        return grad_cam(model, x, sign)
-    if method == "integrated_gradients":
-        return integrated_gradients(model, x, sign)
-    raise ValueError(f"unknown saliency method {method!r}; choose one of {', '.join(METHODS)}")

@@ -43,13 +43,14 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Literal
 
 import cv2
 import numpy as np
 import torch
 from torch import nn
 
-from pilotnet.explain.saliency import DEFAULT_METHOD, compute_saliency
+from pilotnet.explain.methods import compute_saliency
 from pilotnet.model.preprocess import (
     INPUT_HEIGHT,
     INPUT_WIDTH,
@@ -59,7 +60,22 @@ from pilotnet.model.preprocess import (
     roi_to_network_input,
     to_network_input,
 )
-from pilotnet.options import AXES, DEFAULT_CLASS1_SHARE, DEFAULT_DILATION_PX, FILLS
+from pilotnet.options import (
+    AXES,
+    DEFAULT_AXIS,
+    DEFAULT_CLASS1_SHARE,
+    DEFAULT_DILATION_PX,
+    DEFAULT_FILL,
+    DEFAULT_METHOD,
+    FILLS,
+    METHODS,
+    SIGNS,
+    Axis,
+    Fill,
+    Method,
+    Sign,
+    check_choice,
+)
 
 CURVES = ("class1", "class2", "whole")
 DEFAULT_SHIFTS = range(-40, 41, 4)
@@ -101,9 +117,9 @@ class ShiftTestResult:
     threshold: float
     output: float  # the model's output on the unshifted frame
     roi: Roi
-    method: str
-    axis: str
-    fill: str
+    method: Method | Literal["given"]  # "given": the caller's mask (`shift_test(mask=...)`)
+    axis: Axis
+    fill: Fill
     dilation_px: int
 
 
@@ -176,11 +192,9 @@ def salient_classes(
     return SalientClasses(salient, class1, thr)
 
 
-def translate(arr: np.ndarray, d: int, axis: str = "x") -> tuple[np.ndarray, np.ndarray]:
+def translate(arr: np.ndarray, d: int, axis: Axis = DEFAULT_AXIS) -> tuple[np.ndarray, np.ndarray]:
     """`out[p] = arr[p - d]` along x (columns) or y (rows), and where that source lies in the frame."""
-    if axis not in AXES:
-        raise ValueError(f"axis must be one of {AXES}, not {axis!r}")
-    ax = 1 if axis == "x" else 0
+    ax = 1 if check_choice(axis, AXES, "axis") == "x" else 0
     n = arr.shape[ax]
     out = np.zeros_like(arr)
     valid = np.zeros(arr.shape[:2], bool)
@@ -241,7 +255,7 @@ def fill_holes(
     composed: np.ndarray,
     holes: np.ndarray,
     original: np.ndarray,
-    fill: str,
+    fill: Fill,
     window: tuple[int, int, int, int] | None = None,
 ) -> np.ndarray:
     """Fill the uncovered pixels of a shifted frame (see the module docstring for the three fills)."""
@@ -258,7 +272,7 @@ def fill_holes(
         x0, y0, x1, y1 = max(0, x0 - m), max(0, y0 - m), min(w, x1 + m), min(h, y1 + m)
         _inpaint_groups(composed, holes[y0:y1, x0:x1], out, (x0, y0))
     else:
-        raise ValueError(f"fill must be one of {FILLS}, not {fill!r}")
+        raise ValueError(f"fill must be one of {', '.join(FILLS)}, not {fill!r}")
     return out
 
 
@@ -266,8 +280,8 @@ def shift_region(
     image: np.ndarray,
     moving: np.ndarray,
     d: int,
-    axis: str = "x",
-    fill: str = "inpaint",
+    axis: Axis = DEFAULT_AXIS,
+    fill: Fill = DEFAULT_FILL,
     moving_on_top: bool = True,
     window: tuple[int, int, int, int] | None = None,
 ) -> np.ndarray:
@@ -294,8 +308,8 @@ def shifted_images(
     image: np.ndarray,
     class1: np.ndarray,
     d: int,
-    axis: str = "x",
-    fill: str = "inpaint",
+    axis: Axis = DEFAULT_AXIS,
+    fill: Fill = DEFAULT_FILL,
     window: tuple[int, int, int, int] | None = None,
 ) -> dict[str, np.ndarray]:
     """The three test frames for one shift d: only Class 1, only Class 2, or the whole frame moved."""
@@ -325,7 +339,7 @@ def fidelity(
 
 
 def _work_window(
-    box: tuple[int, int, int, int], shape: tuple[int, int], max_shift: int, axis: str
+    box: tuple[int, int, int, int], shape: tuple[int, int], max_shift: int, axis: Axis
 ) -> tuple[int, int, int, int]:
     """The ROI grown by the largest shift along the axis and the inpainting context, in the frame."""
     h, w = shape
@@ -357,6 +371,57 @@ def _check_frame(image: np.ndarray) -> None:
         raise ValueError(f"expected a uint8 (H, W, 3) RGB frame, got dtype {image.dtype}")
 
 
+def _frame_mask(
+    model: nn.Module,
+    x: torch.Tensor,
+    roi: Roi,
+    size: tuple[int, int],
+    method: Method,
+    sign: Sign,
+    mask: np.ndarray | None,
+) -> tuple[np.ndarray, float, Method | Literal["given"]]:
+    """The saliency mask over the frame (H, W), the model's output on `x` and the method's name."""
+    h, w = size
+    if mask is not None:
+        with torch.no_grad():
+            return _given_mask(mask, roi, w, h), float(model(x).reshape(-1)[0]), "given"
+    sal = compute_saliency(model, x, method, sign)
+    mask_frame = mask_to_frame(sal.mask[0, 0].cpu().numpy(), roi, w, h)  # (H, W)
+    return mask_frame, float(sal.output.reshape(-1)[0]), method
+
+
+def _shifted_outputs(
+    model: nn.Module,
+    image: np.ndarray,
+    class1: np.ndarray,
+    roi: Roi,
+    shifts: np.ndarray,
+    axis: Axis,
+    fill: Fill,
+) -> np.ndarray:
+    """The model's output (3, N) for the curves of CURVES at each shift, in one batch."""
+    h, w = image.shape[:2]
+    box = roi.pixels(w, h)
+    # Only the ROI reaches the network, and a shift of d brings in pixels from at most |d| beyond
+    # it, so shifting a window of the frame gives the same ROI pixels as shifting the whole frame.
+    wx0, wy0, wx1, wy1 = _work_window(box, (h, w), int(np.abs(shifts).max()), axis)
+    sub, sub_class1 = image[wy0:wy1, wx0:wx1], class1[wy0:wy1, wx0:wx1]
+    x0, y0, x1, y1 = box
+    sub_box = (x0 - wx0, y0 - wy0, x1 - wx0, y1 - wy0)  # the ROI in window coordinates
+    # All shifted ROIs at the network's input size, in curve-major order: (3, N, 66, 200, 3).
+    crops = np.empty((len(CURVES), len(shifts), *crop_resize(image, roi).shape), np.uint8)
+    for j, d in enumerate(shifts):
+        frames = shifted_images(sub, sub_class1, int(d), axis, fill, window=sub_box)
+        for i, name in enumerate(CURVES):
+            crops[i, j] = crop_resize(
+                frames[name][sub_box[1] : sub_box[3], sub_box[0] : sub_box[2]], Roi(0, 0, 1, 1)
+            )
+    device = next(model.parameters()).device
+    batch = roi_to_network_input(crops.reshape(-1, *crops.shape[2:])).to(device)  # (3N, 3, 66, 200)
+    with torch.no_grad():
+        return model(batch).reshape(len(CURVES), len(shifts)).double().cpu().numpy()  # (3, N)
+
+
 def shift_test(
     model: nn.Module,
     image: np.ndarray,
@@ -365,10 +430,10 @@ def shift_test(
     threshold: float | None = None,
     salient_share: float | None = None,
     dilation_px: int = DEFAULT_DILATION_PX,
-    method: str = DEFAULT_METHOD,
-    fill: str = "inpaint",
-    axis: str = "x",
-    sign: str = "abs",
+    method: Method = DEFAULT_METHOD,
+    fill: Fill = DEFAULT_FILL,
+    axis: Axis = DEFAULT_AXIS,
+    sign: Sign = "abs",
     mask: np.ndarray | None = None,
     class1_share: float = DEFAULT_CLASS1_SHARE,
 ) -> ShiftTestResult:
@@ -382,47 +447,19 @@ def shift_test(
     over the network input, higher = more salient; the result's method is then "given".
     """
     _check_frame(image)
-    if fill not in FILLS:
-        raise ValueError(f"fill must be one of {FILLS}, not {fill!r}")
-    if axis not in AXES:
-        raise ValueError(f"axis must be one of {AXES}, not {axis!r}")
+    fill, axis = check_choice(fill, FILLS, "fill"), check_choice(axis, AXES, "axis")
+    method, sign = check_choice(method, METHODS, "method"), check_choice(sign, SIGNS, "sign")
     roi = resolve_roi(model, roi)
     shifts_arr = np.array(list(shifts), dtype=int)
     if shifts_arr.size == 0:
         raise ValueError("shifts must hold at least one shift")
     h, w = image.shape[:2]
-    box = roi.pixels(w, h)
-    device = next(model.parameters()).device
-
-    x = to_network_input(image, roi).to(device)  # (1, 3, 66, 200)
-    if mask is None:
-        sal = compute_saliency(model, x, method, sign)
-        mask_frame = mask_to_frame(sal.mask[0, 0].cpu().numpy(), roi, w, h)  # (H, W)
-        output = float(sal.output.reshape(-1)[0])
-    else:
-        mask_frame, method = _given_mask(mask, roi, w, h), "given"
-        with torch.no_grad():
-            output = float(model(x).reshape(-1)[0])
-    classes = salient_classes(mask_frame, box, threshold, salient_share, dilation_px, class1_share)
-
-    # Only the ROI reaches the network, and a shift of d brings in pixels from at most |d| beyond
-    # it, so shifting a window of the frame gives the same ROI pixels as shifting the whole frame.
-    wx0, wy0, wx1, wy1 = _work_window(box, (h, w), int(np.abs(shifts_arr).max()), axis)
-    sub, sub_class1 = image[wy0:wy1, wx0:wx1], classes.class1[wy0:wy1, wx0:wx1]
-    x0, y0, x1, y1 = box
-    sub_box = (x0 - wx0, y0 - wy0, x1 - wx0, y1 - wy0)  # the ROI in window coordinates
-    # All shifted ROIs at the network's input size, in curve-major order: (3, N, 66, 200, 3).
-    crops = np.empty((len(CURVES), len(shifts_arr), *crop_resize(image, roi).shape), np.uint8)
-    for j, d in enumerate(shifts_arr):
-        frames = shifted_images(sub, sub_class1, int(d), axis, fill, window=sub_box)
-        for i, name in enumerate(CURVES):
-            crops[i, j] = crop_resize(
-                frames[name][sub_box[1] : sub_box[3], sub_box[0] : sub_box[2]], Roi(0, 0, 1, 1)
-            )
-    batch = roi_to_network_input(crops.reshape(-1, *crops.shape[2:])).to(device)  # (3N, 3, 66, 200)
-    with torch.no_grad():
-        out = model(batch).reshape(len(CURVES), len(shifts_arr)).double().cpu().numpy()  # (3, N)
-    c1, c2, wh = out
+    x = to_network_input(image, roi).to(next(model.parameters()).device)  # (1, 3, 66, 200)
+    mask_frame, output, name = _frame_mask(model, x, roi, (h, w), method, sign, mask)
+    classes = salient_classes(
+        mask_frame, roi.pixels(w, h), threshold, salient_share, dilation_px, class1_share
+    )
+    c1, c2, wh = _shifted_outputs(model, image, classes.class1, roi, shifts_arr, axis, fill)
     return ShiftTestResult(
         shifts=shifts_arr,
         class1=c1,
@@ -435,7 +472,7 @@ def shift_test(
         threshold=classes.threshold,
         output=output,
         roi=roi,
-        method=method,
+        method=name,
         axis=axis,
         fill=fill,
         dilation_px=int(dilation_px),
@@ -446,12 +483,10 @@ def compare_methods(
     model: nn.Module,
     image: np.ndarray,
     roi: Roi | None = None,
-    methods: Iterable[str] | None = None,
+    methods: Iterable[Method] | None = None,
     **kwargs,
-) -> dict[str, ShiftTestResult]:
+) -> dict[Method, ShiftTestResult]:
     """The shift test of one frame for each saliency method (default: all), same settings for all."""
-    from pilotnet.explain.saliency import METHODS
-
     return {m: shift_test(model, image, roi, method=m, **kwargs) for m in (methods or METHODS)}
 
 

@@ -18,7 +18,6 @@ slower aminmax(dim). `benchmarks/bench_saliency.py` measures the result against 
 
 from __future__ import annotations
 
-import threading
 import weakref
 from dataclasses import dataclass
 from functools import lru_cache
@@ -26,6 +25,7 @@ from functools import lru_cache
 import torch
 from torch import nn
 
+from pilotnet.explain.hooks import layer_outputs
 from pilotnet.model.network import PilotNet
 
 
@@ -116,14 +116,14 @@ def upsample_ones(x: torch.Tensor, level: _Level, size: tuple[int, int]) -> torc
 def normalize_per_image(x: torch.Tensor) -> torch.Tensor:
     """Min-max normalise each image of (B, 1, H, W) to [0, 1]; a constant image becomes all zeros."""
     flat = x.flatten(1)
-    # amin and amax apart are three times faster than aminmax(dim=1) on CPU.
+    # amin and amax apart are faster than aminmax(dim=1) on CPU (benchmarks/bench_saliency.py).
     lo, hi = flat.amin(1).view(-1, 1, 1, 1), flat.amax(1).view(-1, 1, 1, 1)
     # A dead network gives span 0; the smallest normal float keeps the mask 0 there, not NaN.
     return (x - lo).div_((hi - lo).clamp_min_(torch.finfo(x.dtype).tiny))
 
 
-class _ModelPlan:
-    """What VisualBackProp needs to know about one model, worked out once (see `_plan`)."""
+class ModelPlan:
+    """What VisualBackProp needs to know about one model, worked out once (see `model_plan`)."""
 
     def __init__(self, model: nn.Module):
         # PilotNet hands its feature maps over directly; any other chain goes through hooks.
@@ -136,7 +136,7 @@ class _ModelPlan:
     def key_of(self, model: nn.Module) -> tuple[int, ...]:
         """The identities of the layers the plan was derived from; a swapped layer changes it.
 
-        Walking all of a model's modules costs ~12 us, a tenth of VisualBackProp's own work at
+        Walking all of a model's modules is a sizeable share of VisualBackProp's own work at
         batch 1, so for PilotNet only its feature chain is checked.
         """
         if self.direct:
@@ -164,11 +164,14 @@ class _ModelPlan:
 _PLANS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def _plan(model: nn.Module) -> _ModelPlan:
-    """The model's plan, cached per model and rebuilt when one of its layers was replaced."""
+def model_plan(model: nn.Module, plan: ModelPlan | None = None) -> ModelPlan:
+    """The model's plan: `plan` while it still fits the model, else the one cached per model,
+    rebuilt when one of its layers was replaced."""
+    if plan is not None and plan.key == plan.key_of(model):
+        return plan
     plan = _PLANS.get(model)
     if plan is None or plan.key != plan.key_of(model):
-        plan = _PLANS[model] = _ModelPlan(model)
+        plan = _PLANS[model] = ModelPlan(model)
     return plan
 
 
@@ -188,38 +191,32 @@ def _channel_mean(x: torch.Tensor) -> torch.Tensor:
 
 
 def _averaged_maps(
-    model: nn.Module, plan: _ModelPlan, images: torch.Tensor
+    model: nn.Module, plan: ModelPlan, images: torch.Tensor
 ) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """The model's output and each conv layer's channel-mean map after ReLU, in one forward pass."""
     if plan.direct and not _has_own_hooks(model):
         return model.forward_with_features(images, keep=_channel_mean)  # type: ignore[operator]
-    averaged: list[torch.Tensor] = []
-    caller = threading.get_ident()
-
-    def keep_mean(_module: nn.Module, _inputs: tuple, out: torch.Tensor) -> None:
-        # Hooks fire for every thread's forward pass; keep only this call's, so two threads
-        # explaining one shared model (the explorer's tabs) never mix their maps.
-        if threading.get_ident() == caller:
-            averaged.append(_channel_mean(out))
-
-    hooks = [relu.register_forward_hook(keep_mean) for _conv, relu in plan.pairs]
-    try:
+    with layer_outputs([relu for _conv, relu in plan.pairs], _channel_mean) as averaged:
         output = model(images)  # (B, 1)
-    finally:
-        for h in hooks:
-            h.remove()
     return output, averaged
 
 
-@torch.no_grad()
 def visual_backprop(model: nn.Module, images: torch.Tensor) -> VisualBackPropResult:
     """VisualBackProp masks for a batch of network inputs (B, C, H, W), with the model's output.
 
     One forward pass, no gradients. For PilotNet the feature maps come straight from
     `PilotNet.forward_with_features`; for any other Conv2d + ReLU chain, hooks on the ReLUs collect
-    them and are removed before returning, also when the forward pass raises.
+    them and are removed before returning, also when the forward pass raises. The per-model plan
+    is cached; `pilotnet.explain.methods.VisualBackProp` holds it instead, for calls per batch.
     """
-    plan = _plan(model)
+    return visual_backprop_with_plan(model, model_plan(model), images)
+
+
+@torch.no_grad()
+def visual_backprop_with_plan(
+    model: nn.Module, plan: ModelPlan, images: torch.Tensor
+) -> VisualBackPropResult:
+    """`visual_backprop` with the model's plan (`model_plan(model)`) given."""
     output, averaged = _averaged_maps(model, plan, images)
     if len(averaged) != len(plan.pairs):
         raise RuntimeError(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -21,13 +22,10 @@ STEERING_KINDS = {
     "std_msgs/Float32": "float",
     "std_msgs/Float64": "float",
 }
-STEERING_UNITS = (
-    "1/m",
-    "road_wheel_rad",
-    "road_wheel_deg",
-    "steering_wheel_rad",
-    "steering_wheel_deg",
-)
+SteeringUnit = Literal[
+    "1/m", "road_wheel_rad", "road_wheel_deg", "steering_wheel_rad", "steering_wheel_deg"
+]
+STEERING_UNITS: tuple[SteeringUnit, ...] = get_args(SteeringUnit)
 
 
 def align_steering(

@@ -25,6 +25,7 @@ import torch
 from torch import nn
 
 from pilotnet.model.preprocess import Roi, mask_to_frame, to_network_input
+from pilotnet.options import DEFAULT_METHOD, METHODS, Method
 
 INTERVENTION_PENALTY_S = 6.0  # the paper's time charged for each human take-over
 INTERVENTION_DISTANCE_M = 1.0  # more than this from the lane centre counts as an intervention
@@ -198,28 +199,28 @@ def saliency_vs_labels(
     labels: Sequence[np.ndarray],
     class_names: Sequence[str],
     roi: Roi | None = None,
-    methods: Sequence[str] | None = None,
+    methods: Sequence[Method] | None = None,
     batch: int = 16,
-) -> dict[str, SaliencyScore]:
+) -> dict[Method, SaliencyScore]:
     """Mass share / area share per label class for each saliency method over frames with labels."""
-    from pilotnet.explain.saliency import METHODS, compute_saliency
+    from pilotnet.explain.methods import method_spec
 
     roi = roi or getattr(model, "roi", None) or Roi()
-    methods = list(methods or METHODS)
+    built = {m: method_spec(m).cls(model) for m in (methods or METHODS)}  # once, for every batch
     n = len(class_names)
-    totals = {m: (np.zeros(n), np.zeros(n)) for m in methods}
+    totals = {m: (np.zeros(n), np.zeros(n)) for m in built}
     for start in range(0, len(frames), batch):
         chunk = list(frames[start : start + batch])
         x = to_network_input(chunk, roi)  # (B, 3, 66, 200)
-        for m in methods:
-            masks = compute_saliency(model, x, m).mask[:, 0].detach().cpu().numpy()  # (B, 66, 200)
+        for m, explainer in built.items():
+            masks = explainer.attribute(x).mask[:, 0].detach().cpu().numpy()  # (B, 66, 200)
             for f, mask, lab in zip(chunk, masks, labels[start : start + batch], strict=True):
                 h, w = f.shape[:2]
                 mf = mask_to_frame(mask, roi, w, h)
                 mass, area = mass_and_area(mf, lab, roi.pixels(w, h), n)
                 totals[m][0][:] += mass
                 totals[m][1][:] += area
-    return {m: score_from_totals(m, *totals[m], class_names, len(frames)) for m in methods}
+    return {m: score_from_totals(m, *totals[m], class_names, len(frames)) for m in built}
 
 
 # --- shift test over many frames -------------------------------------------------------------
@@ -261,7 +262,7 @@ def shift_summary(
     model: nn.Module,
     frames: Sequence[np.ndarray],
     roi: Roi | None = None,
-    method: str = "visualbackprop",
+    method: Method = DEFAULT_METHOD,
     **shift_kwargs,
 ) -> ShiftSummary:
     """The shift test on each frame, summarised (see the module docstring)."""

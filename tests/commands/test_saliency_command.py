@@ -172,3 +172,28 @@ def test_compare_prints_every_methods_score(tmp_path, small_jpeg, capsys):
     assert code == 0, err
     table = out[out.index("fidelity by method") :].splitlines()[2:6]
     assert [row.split()[0] for row in table] == list(METHODS)
+
+
+def test_every_command_offers_the_registrys_methods_and_refuses_others(tmp_path, capsys):
+    """saliency --method, export --method and evaluate --methods: the help lists the registry's
+    methods; an unknown one is refused in one line naming it, before any model is loaded."""
+    from pilotnet.explain.methods import REGISTRY
+
+    names = list(REGISTRY)
+    for command in (["saliency", "image.jpg"], ["export", "monitor", "log.mcap"], ["evaluate"]):
+        with pytest.raises(SystemExit):
+            main([command[0], "--help"])
+        help_text = " ".join(capsys.readouterr().out.split())
+        assert all(n in help_text for n in names), command[0]
+    with pytest.raises(SystemExit) as exit_:
+        main(["saliency", "image.jpg", "--method", "lrp"])
+    assert exit_.value.code == 2 and "invalid choice: 'lrp'" in capsys.readouterr().err
+    for argv, needle in [
+        (["export", "monitor", str(tmp_path / "log.mcap"), "--method", "lrp"], "--method must"),
+        (["evaluate", "--closed-loop", "--methods", "gradient,lrp"], "--methods: each method"),
+    ]:
+        code, _, err = run(argv, capsys)
+        assert code == 1, argv
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and needle in lines[0] and "'lrp'" in lines[0], err
+        assert ", ".join(names) in lines[0]
