@@ -1,135 +1,165 @@
-"""The tab's GUI layout: the control panel (browsing, saliency, shift test, layers, ROI, export,
-help) and the wide monitor panel with its three combined images. Handles only, no behaviour.
+"""The tab's controls: what each widget's callback does to the tab's state, and the ROI editor.
+
+A callback only writes the new value into the `TabState` (the workers do the work). While a
+worker moves a widget itself (playback moving the Frame slider), `quietly` keeps the widget's
+callback from echoing the value back.
 """
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Callable, Iterator
+
+import numpy as np
 import viser
 
-from app import assets, monitor
-from pilotnet.explain.shift import DEFAULT_CLASS1_SHARE
-from pilotnet.options import DEFAULT_METHOD, METHODS
+from app.catalog import read_sidecar_roi, write_sidecar_roi
+from app.state import TabState
+from app.widgets import Widgets
+from pilotnet.errors import PilotNetError
+from pilotnet.model.roi import Roi
 
-FIGURE_LABELS = {
-    "Mask creation (Fig. 3)": "mask_creation",
-    "Salient objects (Fig. 4)": "salient_objects",
-    "ROI panels (Fig. 7)": "roi_panels",
-    "Steering vs shift (Fig. 8)": "steering_vs_shift",
-    "Shift data (CSV)": "shift_csv",
-    "All of them (zip)": "all",
-}
-JPEG_QUALITY = 85
+STEPS = {"<<": -10, "<": -1, ">": 1, ">>": 10}
 
 
 class Controls:
-    """Mixin that builds one tab's widgets as `gui_*` attributes (used by `ClientSession`)."""
+    """Connects one tab's widgets to its state."""
 
-    client: viser.ClientHandle
+    def __init__(
+        self,
+        widgets: Widgets,
+        tab: TabState,
+        default_roi: Roi,
+        on_play: Callable[[], None],
+    ):
+        self.w = widgets
+        self.tab = tab
+        self.default_roi = default_roi
+        self._on_play = on_play  # the monitor's worker restarts its playback clock
+        self._quiet = False
 
-    def _build_gui(self) -> None:
-        gui = self.client.gui
-        cat = self.explorer.catalog
-        gui.add_html(assets.style_html())
-        gui.add_html(assets.script_html("slider_keys.js"))
-        gui.add_html(
-            f'<img src="{assets.logo_url()}" alt="PilotNet explorer" style="height:28px"/>'
-        )
-        with gui.add_folder("Recording"):
-            options = [i.label() for i in cat] or ["(no recordings)"]
-            first = self.state.recording
-            self.gui_recording = gui.add_dropdown(
-                "Recording", tuple(options), initial_value=options[first if cat else 0]
-            )
-            self.gui_rec_info = gui.add_html(self._recordings_table())
-            n = max(1, cat[first].frames) if cat else 1
-            self.gui_frame = gui.add_slider(
-                "Frame", min=0, max=max(1, n - 1), step=1, initial_value=0
-            )
-            self.gui_time = gui.add_markdown("t = 0.00 s")
-            self.gui_steps = gui.add_button_group("Step", ("<<", "<", ">", ">>"))
-            self.gui_play = gui.add_checkbox("Play", initial_value=False)
-            self.gui_fps = gui.add_slider("Frame rate", min=1, max=30, step=1, initial_value=10)
-        with gui.add_folder("Saliency"):
-            self.gui_method = gui.add_dropdown("Method", METHODS, initial_value=DEFAULT_METHOD)
-        with gui.add_folder("Shift test"):
-            self.gui_c1 = gui.add_slider("Class 1 shift", min=-40, max=40, step=1, initial_value=0)
-            self.gui_c2 = gui.add_slider("Class 2 shift", min=-40, max=40, step=1, initial_value=0)
-            self.gui_whole = gui.add_slider(
-                "Whole-image shift", min=-40, max=40, step=1, initial_value=0
-            )
-            self.gui_auto = gui.add_checkbox(
-                f"Auto threshold (Class 1 = {DEFAULT_CLASS1_SHARE:.0%} of the ROI)",
-                initial_value=True,
-            )
-            self.gui_threshold = gui.add_slider(
-                "Threshold", min=0.05, max=0.95, step=0.05, initial_value=0.5, disabled=True
-            )
-            self.gui_dilation = gui.add_slider(
-                "Dilation (px)", min=0, max=60, step=1, initial_value=30
-            )
-        with gui.add_folder("Layers"):
-            self.gui_step = gui.add_slider("Build-up step", min=0, max=5, step=1, initial_value=5)
-        with gui.add_folder("ROI", expand_by_default=False):
-            self.gui_roi_note = gui.add_markdown("")
-            self.gui_roi_left = gui.add_slider(
-                "ROI left", min=0.0, max=0.95, step=0.01, initial_value=0.0
-            )
-            self.gui_roi_top = gui.add_slider(
-                "ROI top", min=0.0, max=0.95, step=0.01, initial_value=0.45
-            )
-            self.gui_roi_width = gui.add_slider(
-                "ROI width", min=0.05, max=1.0, step=0.01, initial_value=1.0
-            )
-            self.gui_roi_height = gui.add_slider(
-                "ROI height", min=0.05, max=1.0, step=0.01, initial_value=0.5
-            )
-            self.gui_roi_save = gui.add_button("Save ROI next to the log")
-        with gui.add_folder("Export"):
-            self.gui_export = gui.add_button("Export figure", icon=viser.Icon.PHOTO)
-            self.gui_fig_kind = gui.add_dropdown(
-                "Paper figure", tuple(FIGURE_LABELS), initial_value=next(iter(FIGURE_LABELS))
-            )
-            self.gui_fig_format = gui.add_dropdown(
-                "Format", ("png", "svg", "pdf"), initial_value="png"
-            )
-            self.gui_fig_export = gui.add_button("Export paper figure", icon=viser.Icon.CHART_LINE)
-            self.gui_range = gui.add_multi_slider(
-                "Frames", min=0, max=max(1, n - 1), step=1, initial_value=(0, max(1, n - 1))
-            )
-            self.gui_video = gui.add_button("Export video (MP4)", icon=viser.Icon.MOVIE)
-            self.gui_analysed = gui.add_button(
-                "Export analysed log (MCAP)", icon=viser.Icon.DATABASE
-            )
-            self.gui_progress = gui.add_progress_bar(0.0, visible=False)
-        with gui.add_folder("Help", expand_by_default=False):
-            gui.add_markdown(assets.help_html())
-            if self.explorer.model_label:
-                gui.add_markdown(f"Model: `{self.explorer.model_label}`")
+    @contextlib.contextmanager
+    def quietly(self) -> Iterator[None]:
+        """Widgets set inside this block do not call back."""
+        self._quiet = True
+        try:
+            yield
+        finally:
+            self._quiet = False
 
-        self.panel = gui.add_panel()
-        with self.panel.add_tab("Monitor", icon=viser.Icon.DEVICE_DESKTOP):
-            blank = monitor.placeholder("loading ...", (monitor.WIDTH, 540))
-            self.gui_monitor = gui.add_image(blank, format="jpeg", jpeg_quality=JPEG_QUALITY)
-        with self.panel.add_tab("Layers", icon=viser.Icon.STACK_2):
-            self.gui_layers = gui.add_image(
-                monitor.placeholder("pause to see the layers", (monitor.WIDTH, 300)), format="jpeg"
-            )
-        with self.panel.add_tab("Shift test", icon=viser.Icon.ARROWS_HORIZONTAL):
-            self.gui_shift = gui.add_image(
-                monitor.placeholder("computing ...", (monitor.WIDTH, 300)), format="jpeg"
-            )
-        self.panel.dock_left()
-        self.panel.set_width(monitor.WIDTH + 40)
-        gui.main_panel.dock_right()  # the 3D view gets the middle, between monitor and controls
+    def show_frame(self, i: int) -> None:
+        """Move the Frame slider to `i` without it calling back (the state already says `i`)."""
+        with self.quietly():
+            self.w.frame.value = i
 
-    def _recordings_table(self) -> str:
-        rows = "".join(
-            f"<tr><td>{i.name}</td><td>{'-' if i.error else f'{i.duration_s:.1f} s'}</td>"
-            f"<td>{'-' if i.error else i.frames}</td>"
-            f"<td>{'?' if i.error else ('yes' if i.has_steering else 'no')}</td></tr>"
-            for i in self.explorer.catalog
-        )
-        return (
-            '<table class="pilotnet-table"><tr><th>recording</th><th>duration</th><th>frames</th>'
-            f"<th>steering</th></tr>{rows}</table>"
-        )
+    def wire(self) -> None:
+        w, update = self.w, self.tab.update
+
+        def on(handle, fn):
+            handle.on_update(lambda _event: None if self._quiet else fn())
+
+        on(w.frame, lambda: update(frame=int(w.frame.value)))
+        on(w.method, lambda: update(method=str(w.method.value)))
+        on(w.c1, lambda: update(class1_shift=int(w.c1.value)))
+        on(w.c2, lambda: update(class2_shift=int(w.c2.value)))
+        on(w.whole, lambda: update(whole_shift=int(w.whole.value)))
+        on(w.threshold, lambda: update(threshold=float(w.threshold.value)))
+        on(w.auto, self._toggle_auto)
+        on(w.dilation, lambda: update(dilation_px=int(w.dilation.value)))
+        on(w.step, lambda: update(layer_step=int(w.step.value)))
+        on(w.fps, lambda: update(fps=float(w.fps.value)))
+        on(w.play, self._toggle_play)
+        on(w.recording, self._select_recording)
+        for h in (w.roi_left, w.roi_top, w.roi_width, w.roi_height):
+            on(h, self._roi_moved)
+        w.steps.on_click(lambda event: self._step(str(event.target.value)))
+        w.roi_save.on_click(lambda event: self.save_roi(event.client))
+
+    def _toggle_auto(self) -> None:
+        self.w.threshold.disabled = bool(self.w.auto.value)
+        self.tab.update(auto_threshold=bool(self.w.auto.value))
+
+    def _toggle_play(self) -> None:
+        self._on_play()
+        self.tab.update(playing=bool(self.w.play.value))
+
+    def _step(self, which: str) -> None:
+        n = self.tab.frame_count()
+        delta = STEPS[which]
+        self.w.frame.value = int(np.clip(self.tab.snapshot().frame + delta, 0, max(0, n - 1)))
+
+    def _select_recording(self) -> None:
+        labels = [i.label() for i in self.tab.catalog]
+        value = str(self.w.recording.value)
+        if value not in labels:
+            return
+        idx = labels.index(value)
+        info = self.tab.catalog[idx]
+        self.tab.update(recording=idx, frame=0, roi_override=None, playing=False)
+        last = max(1, info.frames - 1)
+        with self.quietly():
+            self.w.play.value = False
+            self.w.frame.max = last
+            self.w.frame.value = 0
+            self.w.range.max = last
+            self.w.range.value = (0, last)
+        self.sync_roi()
+
+    def sync_roi(self) -> None:
+        """Show the ROI in force for the selected log; editable only when the log carries none."""
+        info = self.tab.info()
+        if info is None or info.error:
+            return
+        if info.log_roi is not None:
+            roi, editable = info.log_roi, False
+            note = "This log carries its own ROI (shown; not editable)."
+        else:
+            try:
+                side = read_sidecar_roi(info.path)
+            except PilotNetError:
+                side = None
+            roi, editable = side or self.default_roi, True
+            note = (
+                f"No ROI in this log: {'your saved ROI' if side else 'the model default'} is used. "
+                f"Move the sliders; saving writes `{info.path.name}.roi.json` next to the log."
+            )
+        w = self.w
+        with self.quietly():
+            for h, v in (
+                (w.roi_left, roi.left),
+                (w.roi_top, roi.top),
+                (w.roi_width, roi.width),
+                (w.roi_height, roi.height),
+            ):
+                h.value = round(float(v), 2)
+                h.disabled = not editable
+            w.roi_save.disabled = not editable
+            w.roi_note.content = note
+
+    def _roi_moved(self) -> None:
+        info = self.tab.info()
+        if info is None or info.log_roi is not None:
+            return  # the log's own ROI is not editable
+        w = self.w
+        left, top = float(w.roi_left.value), float(w.roi_top.value)
+        width = min(float(w.roi_width.value), 1.0 - left)
+        height = min(float(w.roi_height.value), 1.0 - top)
+        try:
+            self.tab.update(roi_override=Roi(left, top, width, height))
+        except ValueError:
+            pass
+
+    def save_roi(self, client: viser.ClientHandle | None) -> None:
+        info, roi = self.tab.info(), self.tab.snapshot().roi_override
+        target = client or self.w.client
+        if info is None or roi is None:
+            target.add_notification(
+                "Nothing to save", "Move the ROI sliders first.", auto_close_seconds=4
+            )
+            return
+        try:
+            side = write_sidecar_roi(info.path, roi)
+        except OSError as e:
+            target.add_notification("ROI not saved", f"{info.path}: {e}", color="red")
+            return
+        target.add_notification("ROI saved", str(side), auto_close_seconds=4)

@@ -27,8 +27,7 @@ LIT = (40, 255, 120)  # salient pixels: a green-cyan, distinct from the ROI's pu
 def canvas(height: int, width: int, color: tuple[int, int, int] = BACKGROUND) -> np.ndarray:
     """A uint8 (H, W, 3) image filled with one colour."""
     out = np.empty((height, width, 3), np.uint8)
-    # One row broadcast over the rows: assigning the colour tuple itself to (H, W, 3) is ~30x
-    # slower (0.3 ms for a 74x960 strip, several per monitor frame).
+    # One row broadcast over the rows: far quicker than assigning the colour tuple to (H, W, 3).
     out[:] = np.full((width, 3), color, np.uint8)
     return out
 

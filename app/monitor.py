@@ -153,7 +153,7 @@ def salient_row(a: FrameAnalysis, width: int = WIDTH, gap: int = 8) -> np.ndarra
     # 16 at a hard mask edge).
     roi_img = draw.resize(draw.overlay_mask(a.roi_rgb, a.mask), rw, rh)
     fw = width - gap - rw
-    # Map the mask onto the frame at display size: the same result as mask_frame, 10x cheaper.
+    # Map the mask onto the frame at display size: the same result as mask_frame, far cheaper.
     full_img = draw.overlay_mask(draw.resize(a.frame, fw, rh), mask_to_frame(a.mask, a.roi, fw, rh))
     row = np.concatenate([roi_img, draw.canvas(rh, gap), full_img], axis=1)
     return row

@@ -79,9 +79,8 @@ class RoadScene:
         sc = client.scene
         sc.set_up_direction("+z")
         # Nothing here is lit (lines, a label, unlit images): viser's default lights, their shadow
-        # maps and the environment map only add to each redraw. Without a GPU that is software
-        # WebGL, once a second per tab: 0.054-0.059 against 0.073-0.089 cores for an idle tab,
-        # and the same pixels on screen.
+        # maps and the environment map only add to each redraw (software WebGL, once a second per
+        # tab, without a GPU) for the same pixels on screen.
         sc.configure_default_lights(enabled=False, cast_shadow=False)
         sc.configure_environment_map(hdri=None)
         sc.add_grid(

@@ -1,4 +1,4 @@
-"""The viser server: the model, the recordings it was given, and one `ClientSession` per tab."""
+"""The viser server: what the tabs share, and one `ClientSession` per browser tab."""
 
 from __future__ import annotations
 
@@ -6,18 +6,21 @@ import collections
 import threading
 from pathlib import Path
 
-import cv2
 import torch
 import viser
 
-from app.catalog import RecordingInfo, build_catalog
+from app.catalog import RecordingInfo
 from app.lrucache import LruCache
 from app.session import ClientSession
-from app.shiftview import CurveStore
+from app.shared import Shared
 
 
 class Explorer:
-    """The server: the model, the catalog of recordings, and a `ClientSession` per browser tab."""
+    """The server: the shared model, recordings and caches, and a `ClientSession` per tab.
+
+    Run it inside `app.threads.compute_threads()`, as `pilotnet serve` does: every tab has
+    workers of its own, and each compute call is best run on one thread.
+    """
 
     def __init__(
         self,
@@ -29,21 +32,7 @@ class Explorer:
         verbose: bool = False,
         cache_mb: int = 512,
     ):
-        self.model = model.eval()
-        self.model_label = model_label
-        # One thread per forward pass: each tab has its own render and curve workers, and a
-        # PilotNet forward is tiny (27 M multiply-adds), so intra-op threads only contend.
-        self._torch_threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        # The same for OpenCV, whose resizes and colour conversions would otherwise split each
-        # call over the cores: 13.4 against 11.8 ms of CPU per frame, for no gain in time.
-        self._cv2_threads = cv2.getNumThreads()
-        cv2.setNumThreads(1)
-        self.catalog: list[RecordingInfo] = build_catalog(paths)
-        # Frames already read, analysed and composed, for every tab (6.4 MB a 960x540 frame).
-        self.frame_cache = LruCache(cache_mb * 10**6)
-        # Shift-test curves, computed once for all tabs (each new tab opens on the same frame).
-        self.curve_store = CurveStore()
+        self.shared = Shared.build(paths, model, model_label, cache_mb)
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         # The share button is the only part of the client that reaches the internet.
         self.server.gui.configure_theme(
@@ -59,6 +48,14 @@ class Explorer:
         self.server.on_client_disconnect(self._disconnect)
 
     @property
+    def catalog(self) -> tuple[RecordingInfo, ...]:
+        return self.shared.catalog
+
+    @property
+    def frame_cache(self) -> LruCache:
+        return self.shared.frame_cache
+
+    @property
     def port(self) -> int:
         return self.server.get_port()
 
@@ -68,7 +65,7 @@ class Explorer:
         return f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{self.port}"
 
     def _connect(self, client: viser.ClientHandle) -> None:
-        session = ClientSession(self, client)
+        session = ClientSession(self.shared, client)
         with self._lock:
             self.sessions[client.client_id] = session
         session.start()
@@ -78,7 +75,7 @@ class Explorer:
             session = self.sessions.pop(client.client_id, None)
         if session is not None:
             session.close()
-            self.recent_stats.append({k: list(v) for k, v in session.stats.items()})
+            self.recent_stats.append({k: list(v) for k, v in session.monitor.stats.items()})
 
     def stop(self) -> None:
         with self._lock:
@@ -87,5 +84,3 @@ class Explorer:
         for s in sessions:
             s.close()
         self.server.stop()
-        torch.set_num_threads(self._torch_threads)  # the process may go on (tests, `demo`)
-        cv2.setNumThreads(self._cv2_threads)

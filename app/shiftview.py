@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from app.lrucache import LruCache
+from app.state import FrameKey
 from app.threads import run_in_background_priority
 from pilotnet.explain.shift import (
     DEFAULT_SHIFTS,
@@ -36,7 +37,7 @@ from pilotnet.model.preprocess import Roi, crop_resize, to_network_input
 class CurveRequest:
     """What the curves depend on (hashable, so it doubles as the cache key)."""
 
-    key: tuple  # identifies the frame, ROI and method
+    key: FrameKey  # the frame, ROI and method
     threshold: float | None  # None: the library's default (a fixed share of the ROI)
     dilation_px: int
 

@@ -136,20 +136,17 @@ def frame_cost_ms(log: Path, model, n: int = 30) -> tuple[dict[str, float], list
     """Server-side cost of one monitor frame without any browser (median ms per stage), and the
     first ten monitor images, which the baseline pushes."""
     import cv2
-    import torch
 
     from app import monitor
     from app.analysis import Analyzer
     from app.geometry import GroundCamera
+    from app.threads import compute_threads
     from pilotnet.logs.reader import open_recording
 
-    threads, cv2_threads = torch.get_num_threads(), cv2.getNumThreads()
-    torch.set_num_threads(1)  # as the explorer runs them
-    cv2.setNumThreads(1)
     stages: dict[str, list[float]] = {"read": [], "analyse": [], "compose": [], "jpeg": []}
     images: list[np.ndarray] = []
     analyzer = Analyzer(model)
-    with open_recording(log) as rec:
+    with compute_threads(1), open_recording(log) as rec:  # as the explorer runs them
         roi = rec.roi or getattr(model, "roi", None)
         cam = GroundCamera.from_recording(rec, 960, 540)
         for i in range(min(n, len(rec))):
@@ -170,8 +167,6 @@ def frame_cost_ms(log: Path, model, n: int = 30) -> tuple[dict[str, float], list
                 images.append(img)
             for k, dt in zip(stages, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
                 stages[k].append(1000 * dt)
-    torch.set_num_threads(threads)
-    cv2.setNumThreads(cv2_threads)
     out = {k: float(np.median(v)) for k, v in stages.items()}
     out["total"] = sum(out.values())
     return out, images
@@ -329,8 +324,8 @@ def measure_explorer(browser, log: Path, model, args, server_stats: list[dict]) 
 
     def play(on: bool) -> None:
         for s in list(explorer.sessions.values()):
-            s.gui_fps.value = 30
-            s.gui_play.value = on
+            s.widgets.fps.value = 30
+            s.widgets.play.value = on
 
     cache = explorer.frame_cache
 
@@ -339,8 +334,8 @@ def measure_explorer(browser, log: Path, model, args, server_stats: list[dict]) 
             # The forward steps only: what follows reuses frames or pushes its own.
             time.sleep(0.3)
             for s in list(explorer.sessions.values()):
-                stats = {k: list(v) for k, v in s.stats.items()}
-                stats["prefetch"] = [s.prefetch_hits, s.prefetch_misses]
+                stats = {k: list(v) for k, v in s.monitor.stats.items()}
+                stats["prefetch"] = [s.frames.hits, s.frames.misses]
                 server_stats.append(stats)
         if phase in ("playback", "tabs"):
             # Playback and the tabs start on frames the steps have cached: they are measured
@@ -368,10 +363,10 @@ def measure_unprepared(browser, log: Path, model, args) -> list[float]:
     after the key press, as a jump to a frame nobody could guess (a click on the slider's track,
     "<<", another recording) does. The prefetch makes one-at-a-time steps cheaper than that."""
     from app import server as app_server
-    from app.session import ClientSession
+    from app.frames import FrameSource
 
-    saved = ClientSession._prefetch_next
-    ClientSession._prefetch_next = lambda *_: None  # type: ignore[method-assign]
+    saved = FrameSource.prefetch_next
+    FrameSource.prefetch_next = lambda *_: None  # type: ignore[method-assign]
     explorer = app_server.Explorer([log], model, port=0)
     try:
         page = open_page(browser, explorer.url)
@@ -380,7 +375,7 @@ def measure_unprepared(browser, log: Path, model, args) -> list[float]:
         return lat.tolist()
     finally:
         explorer.stop()
-        ClientSession._prefetch_next = saved  # type: ignore[method-assign]
+        FrameSource.prefetch_next = saved  # type: ignore[method-assign]
 
 
 def percentile(lat: np.ndarray, q: float) -> float:
@@ -447,6 +442,7 @@ def main() -> int:
     from app_helpers import write_drive
     from playwright.sync_api import sync_playwright
 
+    from app.threads import compute_threads
     from pilotnet.model.checkpoint import SHIPPED_MODEL, resolve_model
 
     spec = args.model or (None if SHIPPED_MODEL.exists() else "untrained")
@@ -464,8 +460,9 @@ def main() -> int:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             # Rounds alternate the apps, so a change in the machine's load falls on both.
             for _ in range(args.rounds):
-                ours_r.append(measure_explorer(browser, log, model, args, server_stats))
-                unprepared += measure_unprepared(browser, log, model, args)
+                with compute_threads(1):  # as `pilotnet serve` runs the explorer
+                    ours_r.append(measure_explorer(browser, log, model, args, server_stats))
+                    unprepared += measure_unprepared(browser, log, model, args)
                 theirs_r.append(measure_baseline(browser, images, args, slider_keys=True))
                 if args.bare_viser:
                     bare_r.append(measure_baseline(browser, images, args, slider_keys=False))

@@ -77,30 +77,33 @@ def serve(
     from pilotnet.model.checkpoint import resolve_model  # torch: only once the command runs
 
     m, label = resolve_model(model)
-    from app.server import Explorer  # viser is imported by the app only, never by pilotnet/
+    # viser is imported by the app only, never by pilotnet/
+    from app.server import Explorer
+    from app.threads import compute_threads
 
-    explorer = Explorer(
-        list(paths) if paths else [BUNDLED_RECORDINGS],
-        m,
-        host,
-        port,
-        model_label=label,
-        cache_mb=cache_mb,
-    )
-    n_ok = sum(1 for i in explorer.catalog if not i.error)
-    print(
-        f"PilotNet explorer: {explorer.url}  ({n_ok} of {len(explorer.catalog)} recordings, model: {label})"
-    )
-    for i in explorer.catalog:
-        if i.error:
-            print(f"  unreadable: {i.error}")
-    try:
-        while True:
-            time.sleep(3600)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        explorer.stop()
+    with compute_threads(1):
+        explorer = Explorer(
+            list(paths) if paths else [BUNDLED_RECORDINGS],
+            m,
+            host,
+            port,
+            model_label=label,
+            cache_mb=cache_mb,
+        )
+        n_ok = sum(1 for i in explorer.catalog if not i.error)
+        print(
+            f"PilotNet explorer: {explorer.url}  ({n_ok} of {len(explorer.catalog)} recordings, model: {label})"
+        )
+        for i in explorer.catalog:
+            if i.error:
+                print(f"  unreadable: {i.error}")
+        try:
+            while True:
+                time.sleep(3600)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            explorer.stop()
     return 0
 
 

@@ -53,14 +53,16 @@ def wait_for(pred, timeout: float = 30.0, what: str = "condition"):
 @pytest.fixture(scope="module")
 def explorer(tmp_path_factory):
     from app.server import Explorer
+    from app.threads import compute_threads
 
     folder = tmp_path_factory.mktemp("logs")
     write_drive(folder / "a_drive.mcap", n=12)
     (folder / "b_broken.mcap").write_bytes(b"this is not an MCAP file")
     write_drive(folder / "c_corrupt_frame.mcap", n=3, corrupt={0})
-    ex = Explorer([folder], sensitive_model(), host="127.0.0.1", port=0)
-    yield ex
-    ex.stop()
+    with compute_threads(1):  # as `pilotnet serve` runs it
+        ex = Explorer([folder], sensitive_model(), host="127.0.0.1", port=0)
+        yield ex
+        ex.stop()
 
 
 @pytest.fixture(scope="module")
@@ -155,9 +157,9 @@ def test_moving_frame_changes_the_image(browser, explorer):
 
 def test_the_time_text_catches_up_after_quick_steps(browser, explorer, monkeypatch):
     """Steps faster than the text's rate still end with the text naming the frame shown."""
-    import app.session
+    import app.render
 
-    monkeypatch.setattr(app.session, "TEXT_HZ", 0.2)  # every step within 5 s is held back
+    monkeypatch.setattr(app.render, "TEXT_HZ", 0.2)  # every step within 5 s is held back
     page, session = open_tab(browser, explorer)
     # Five key presses 30 ms apart, in the page: quicker than Playwright's own round trips.
     page.evaluate(
@@ -172,7 +174,7 @@ def test_the_time_text_catches_up_after_quick_steps(browser, explorer, monkeypat
         widget_id(page, "Frame"),
     )
     wait_for(lambda: session.rendered.state.frame == 5, what="frame 5 rendered")
-    wait_for(lambda: "frame 6 of 12" in session.gui_time.content, what="the text for frame 5")
+    wait_for(lambda: "frame 6 of 12" in session.widgets.time.content, what="the text for frame 5")
     page.get_by_text("frame 6 of 12").wait_for()
     page.context.close()
 
@@ -249,22 +251,22 @@ def test_play_advances_the_frames_and_pause_stops_them(browser, explorer):
 
 def test_the_layer_panel_is_drawn_for_paused_frames_only(browser, explorer, monkeypatch):
     """A step followed soon by "Play" draws no panels for the stepped frame; pausing does."""
-    import app.session
+    import app.panels
 
     # The step's panels wait for 3 s of quiet (0.6 s by default): time for Play to arrive.
-    monkeypatch.setattr(app.session, "SETTLE_S", 3.0)
+    monkeypatch.setattr(app.panels, "SETTLE_S", 3.0)
     page, session = open_tab(browser, explorer)
-    wait_for(lambda: session._layers_key is not None, what="the first frame's layer panel")
-    first = session._layers_key
+    wait_for(lambda: session.panels.layers_key is not None, what="the first frame's layer panel")
+    first = session.panels.layers_key
     move_slider(page, "Frame", "ArrowRight", 1)
     page.get_by_label("Play").check()
     wait_for(lambda: session.snapshot().playing, what="playback on the server")
     wait_for(lambda: session.rendered.state.frame >= 4, what="playback to reach frame 4")
     time.sleep(3.5)  # with the panels' settle time over, a stale panel would have come
-    assert session._layers_key == first, "panels were drawn while playing"
+    assert session.panels.layers_key == first, "panels were drawn while playing"
     page.get_by_label("Play").uncheck()
-    wait_for(lambda: session._layers_key != first, what="the paused frame's layer panel")
-    assert session._layers_key[0][1] == session.rendered.state.frame
+    wait_for(lambda: session.panels.layers_key != first, what="the paused frame's layer panel")
+    assert session.panels.layers_key.frame.frame == session.rendered.state.frame
     page.context.close()
 
 
@@ -273,21 +275,23 @@ def test_the_3d_view_follows_a_frame_only_after_a_longer_quiet_than_the_panels(
 ):
     """Stepping a frame every second redraws the layer panel for each frame but leaves the 3D
     view on the first; once the steps stop, the 3D view follows the last frame."""
-    import app.session
+    import app.panels
 
-    monkeypatch.setattr(app.session, "SETTLE_S", 0.3)
-    monkeypatch.setattr(app.session, "SCENE_SETTLE_S", 2.5)
+    monkeypatch.setattr(app.panels, "SETTLE_S", 0.3)
+    monkeypatch.setattr(app.panels, "SCENE_SETTLE_S", 2.5)
     page, session = open_tab(browser, explorer)
-    wait_for(lambda: session._scene_key is not None, what="the first frame's 3D view")
-    first = session._scene_key
+    wait_for(lambda: session.panels.scene_key is not None, what="the first frame's 3D view")
+    first = session.panels.scene_key
     handle = slider_handle(page, "Frame")
     handle.focus()
     for step in (1, 2, 3):
         handle.press("ArrowRight")
-        wait_for(lambda s=step: session._layers_key[0][1] == s, what=f"frame {step}'s layers")
-        time.sleep(max(0.0, 1.0 - (time.monotonic() - session._changed_at)))
-        assert session._scene_key == first, "the 3D view followed a frame passed in a second"
-    wait_for(lambda: session._scene_key[1] == 3, timeout=10, what="the 3D view at frame 3")
+        wait_for(
+            lambda s=step: session.panels.layers_key.frame.frame == s, what=f"frame {step}'s layers"
+        )
+        time.sleep(max(0.0, 1.0 - (time.monotonic() - session.tab.changed_at)))
+        assert session.panels.scene_key == first, "the 3D view followed a frame passed in a second"
+    wait_for(lambda: session.panels.scene_key.frame == 3, timeout=10, what="the 3D view at frame 3")
     page.context.close()
 
 

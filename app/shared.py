@@ -1,0 +1,44 @@
+"""What every tab of one explorer shares: the model, the recordings, and the caches of results."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import torch
+
+from app.catalog import RecordingInfo, build_catalog
+from app.lrucache import LruCache
+from app.shiftview import CurveStore
+
+
+@dataclass(frozen=True)
+class Shared:
+    """The few things a `ClientSession` takes from its server, handed over as one object.
+
+    Every tab reads them and none replaces them: the model is only ever copied (each worker runs
+    its own copy), and the two caches are safe to use from many threads.
+    """
+
+    model: torch.nn.Module
+    model_label: str
+    catalog: tuple[RecordingInfo, ...]
+    frame_cache: LruCache  # frames already read, analysed and composed, by `FrameKey`
+    curve_store: CurveStore  # shift-test curves, computed once for all tabs
+
+    @classmethod
+    def build(
+        cls,
+        paths: list[str | os.PathLike],
+        model: torch.nn.Module,
+        model_label: str = "",
+        cache_mb: int = 512,
+    ) -> Shared:
+        """The catalog of `paths`, the model in eval mode and empty caches (`cache_mb` for frames)."""
+        return cls(
+            model=model.eval(),
+            model_label=model_label,
+            catalog=tuple(build_catalog(paths)),
+            frame_cache=LruCache(cache_mb * 10**6),
+            curve_store=CurveStore(),
+        )

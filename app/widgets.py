@@ -1,0 +1,146 @@
+"""The tab's GUI layout: the control panel (browsing, saliency, shift test, layers, ROI, export,
+help) and the wide monitor panel with its three combined images. Handles only, no behaviour.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import viser
+
+from app import assets, monitor
+from app.catalog import RecordingInfo
+from pilotnet.explain.shift import DEFAULT_CLASS1_SHARE
+from pilotnet.options import DEFAULT_METHOD, METHODS
+
+FIGURE_LABELS = {
+    "Mask creation (Fig. 3)": "mask_creation",
+    "Salient objects (Fig. 4)": "salient_objects",
+    "ROI panels (Fig. 7)": "roi_panels",
+    "Steering vs shift (Fig. 8)": "steering_vs_shift",
+    "Shift data (CSV)": "shift_csv",
+    "All of them (zip)": "all",
+}
+FIGURE_FORMATS = ("png", "svg", "pdf")
+SHIFT_RANGE = 40  # the shift sliders run from -SHIFT_RANGE to +SHIFT_RANGE network pixels
+JPEG_QUALITY = 85
+
+
+class Widgets:
+    """One tab's widgets, built in the order they appear; the callbacks live in `Controls`."""
+
+    def __init__(
+        self,
+        client: viser.ClientHandle,
+        catalog: Sequence[RecordingInfo],
+        first: int,
+        model_label: str = "",
+    ):
+        self.client = client
+        gui = client.gui
+        gui.add_html(assets.style_html())
+        gui.add_html(assets.script_html("slider_keys.js"))
+        gui.add_html(
+            f'<img src="{assets.logo_url()}" alt="PilotNet explorer" style="height:28px"/>'
+        )
+        n = max(1, catalog[first].frames) if catalog else 1
+        with gui.add_folder("Recording"):
+            self._add_browsing(gui, catalog, first, n)
+        with gui.add_folder("Saliency"):
+            self.method = gui.add_dropdown("Method", METHODS, initial_value=DEFAULT_METHOD)
+        with gui.add_folder("Shift test"):
+            self._add_shift_test(gui)
+        with gui.add_folder("Layers"):
+            self.step = gui.add_slider("Build-up step", min=0, max=5, step=1, initial_value=5)
+        with gui.add_folder("ROI", expand_by_default=False):
+            self._add_roi(gui)
+        with gui.add_folder("Export"):
+            self._add_export(gui, n)
+        with gui.add_folder("Help", expand_by_default=False):
+            gui.add_markdown(assets.help_html())
+            if model_label:
+                gui.add_markdown(f"Model: `{model_label}`")
+        self._add_views(gui)
+
+    def _add_browsing(self, gui, catalog: Sequence[RecordingInfo], first: int, n: int) -> None:
+        options = [i.label() for i in catalog] or ["(no recordings)"]
+        self.recording = gui.add_dropdown(
+            "Recording", tuple(options), initial_value=options[first if catalog else 0]
+        )
+        self.rec_info = gui.add_html(recordings_table(catalog))
+        self.frame = gui.add_slider("Frame", min=0, max=max(1, n - 1), step=1, initial_value=0)
+        self.time = gui.add_markdown("t = 0.00 s")
+        self.steps = gui.add_button_group("Step", ("<<", "<", ">", ">>"))
+        self.play = gui.add_checkbox("Play", initial_value=False)
+        self.fps = gui.add_slider("Frame rate", min=1, max=30, step=1, initial_value=10)
+
+    def _add_shift_test(self, gui) -> None:
+        r = SHIFT_RANGE
+        self.c1 = gui.add_slider("Class 1 shift", min=-r, max=r, step=1, initial_value=0)
+        self.c2 = gui.add_slider("Class 2 shift", min=-r, max=r, step=1, initial_value=0)
+        self.whole = gui.add_slider("Whole-image shift", min=-r, max=r, step=1, initial_value=0)
+        self.auto = gui.add_checkbox(
+            f"Auto threshold (Class 1 = {DEFAULT_CLASS1_SHARE:.0%} of the ROI)",
+            initial_value=True,
+        )
+        self.threshold = gui.add_slider(
+            "Threshold", min=0.05, max=0.95, step=0.05, initial_value=0.5, disabled=True
+        )
+        self.dilation = gui.add_slider("Dilation (px)", min=0, max=60, step=1, initial_value=30)
+
+    def _add_roi(self, gui) -> None:
+        self.roi_note = gui.add_markdown("")
+        self.roi_left = gui.add_slider("ROI left", min=0.0, max=0.95, step=0.01, initial_value=0.0)
+        self.roi_top = gui.add_slider("ROI top", min=0.0, max=0.95, step=0.01, initial_value=0.45)
+        self.roi_width = gui.add_slider(
+            "ROI width", min=0.05, max=1.0, step=0.01, initial_value=1.0
+        )
+        self.roi_height = gui.add_slider(
+            "ROI height", min=0.05, max=1.0, step=0.01, initial_value=0.5
+        )
+        self.roi_save = gui.add_button("Save ROI next to the log")
+
+    def _add_export(self, gui, n: int) -> None:
+        self.export = gui.add_button("Export figure", icon=viser.Icon.PHOTO)
+        self.fig_kind = gui.add_dropdown(
+            "Paper figure", tuple(FIGURE_LABELS), initial_value=next(iter(FIGURE_LABELS))
+        )
+        self.fig_format = gui.add_dropdown("Format", FIGURE_FORMATS, initial_value="png")
+        self.fig_export = gui.add_button("Export paper figure", icon=viser.Icon.CHART_LINE)
+        self.range = gui.add_multi_slider(
+            "Frames", min=0, max=max(1, n - 1), step=1, initial_value=(0, max(1, n - 1))
+        )
+        self.video = gui.add_button("Export video (MP4)", icon=viser.Icon.MOVIE)
+        self.analysed = gui.add_button("Export analysed log (MCAP)", icon=viser.Icon.DATABASE)
+        self.progress = gui.add_progress_bar(0.0, visible=False)
+
+    def _add_views(self, gui) -> None:
+        """The wide panel with the monitor, layers and shift-test images."""
+        self.panel = gui.add_panel()
+        with self.panel.add_tab("Monitor", icon=viser.Icon.DEVICE_DESKTOP):
+            blank = monitor.placeholder("loading ...", (monitor.WIDTH, 540))
+            self.monitor = gui.add_image(blank, format="jpeg", jpeg_quality=JPEG_QUALITY)
+        with self.panel.add_tab("Layers", icon=viser.Icon.STACK_2):
+            self.layers = gui.add_image(
+                monitor.placeholder("pause to see the layers", (monitor.WIDTH, 300)), format="jpeg"
+            )
+        with self.panel.add_tab("Shift test", icon=viser.Icon.ARROWS_HORIZONTAL):
+            self.shift = gui.add_image(
+                monitor.placeholder("computing ...", (monitor.WIDTH, 300)), format="jpeg"
+            )
+        self.panel.dock_left()
+        self.panel.set_width(monitor.WIDTH + 40)
+        gui.main_panel.dock_right()  # the 3D view gets the middle, between monitor and controls
+
+
+def recordings_table(catalog: Sequence[RecordingInfo]) -> str:
+    rows = "".join(
+        f"<tr><td>{i.name}</td><td>{'-' if i.error else f'{i.duration_s:.1f} s'}</td>"
+        f"<td>{'-' if i.error else i.frames}</td>"
+        f"<td>{'?' if i.error else ('yes' if i.has_steering else 'no')}</td></tr>"
+        for i in catalog
+    )
+    return (
+        '<table class="pilotnet-table"><tr><th>recording</th><th>duration</th><th>frames</th>'
+        f"<th>steering</th></tr>{rows}</table>"
+    )
