@@ -9,6 +9,7 @@ from pathlib import Path
 import torch
 import viser
 
+from app.access import AccessPolicy, install, is_loopback, new_token
 from app.catalog import RecordingInfo
 from app.lrucache import LruCache
 from app.session import ClientSession
@@ -31,9 +32,16 @@ class Explorer:
         model_label: str = "",
         verbose: bool = False,
         cache_mb: int = 512,
+        token: str | None = None,
     ):
+        """`token`: required in every websocket's URL; None makes one up when `host` is not
+        loopback (the server is then reachable from the network), and requires none otherwise."""
         self.shared = Shared.build(paths, model, model_label, cache_mb)
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
+        if token is None and not is_loopback(host):
+            token = new_token()
+        self.policy = AccessPolicy(host, self.server.get_port(), token)
+        self.gate = install(self.server, lambda: self.policy)
         # The share button is the only part of the client that reaches the internet.
         self.server.gui.configure_theme(
             show_share_button=False,
@@ -61,10 +69,16 @@ class Explorer:
 
     @property
     def url(self) -> str:
-        host = self.server.get_host()
-        return f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{self.port}"
+        """The address to open, with the token when one is required."""
+        return self.policy.url()
+
+    @property
+    def reachable_from_network(self) -> bool:
+        return not is_loopback(self.policy.host)
 
     def _connect(self, client: viser.ClientHandle) -> None:
+        if client.client_id in self.gate.refused:
+            return  # closed by the access check; it never gets a tab
         session = ClientSession(self.shared, client)
         with self._lock:
             self.sessions[client.client_id] = session

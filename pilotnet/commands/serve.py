@@ -3,14 +3,44 @@
 from __future__ import annotations
 
 import argparse
+import socket
 import time
 from pathlib import Path
 
+from pilotnet.errors import PilotNetError
 from pilotnet.options import UNTRAINED
 
 __all__ = ["BUNDLED_RECORDINGS", "serve"]
 
 BUNDLED_RECORDINGS = Path(__file__).resolve().parents[2] / "recordings"
+
+
+class ServeError(PilotNetError):
+    """The server cannot listen where it was asked to."""
+
+
+def check_address(host: str, port: int) -> None:
+    """Raise ServeError unless `port` is a port and `host` an address of this machine: viser
+    itself would retry a bad one a thousand times and then wait for ever."""
+    if not 0 <= port <= 65535:
+        raise ServeError(f"--port {port}: not a port number (0 to 65535)")
+    try:
+        infos = socket.getaddrinfo(
+            host or None, 0, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE
+        )
+    except (socket.gaierror, UnicodeError) as e:
+        raise ServeError(
+            f"--host {host!r}: no such address ({getattr(e, 'strerror', e)})"
+        ) from None
+    reason = "no address"
+    for family, kind, proto, _name, addr in infos:
+        try:
+            with socket.socket(family, kind, proto) as s:
+                s.bind((addr[0], 0))  # any free port: only the address is in question here
+            return
+        except OSError as e:
+            reason = e.strerror or str(e)
+    raise ServeError(f"--host {host!r}: cannot listen there ({reason})")
 
 
 def _megabytes(text: str) -> int:
@@ -74,6 +104,7 @@ def serve(
     cache_mb: int = 512,
 ) -> int:
     """Run the explorer until interrupted; the lead's `pilotnet demo` calls this too."""
+    check_address(host, port)  # before the model loads: at once
     from pilotnet.model.checkpoint import resolve_model  # torch: only once the command runs
 
     m, label = resolve_model(model)
@@ -97,6 +128,8 @@ def serve(
         for i in explorer.catalog:
             if i.error:
                 print(f"  unreadable: {i.error}")
+        if explorer.reachable_from_network:
+            print(_network_warning(host))
         try:
             while True:
                 time.sleep(3600)
@@ -105,6 +138,19 @@ def serve(
         finally:
             explorer.stop()
     return 0
+
+
+def _network_warning(host: str) -> str:
+    where = "all of this machine's addresses" if host in ("", "0.0.0.0", "::") else host
+    hint = (
+        " (from another machine, put this machine's address in place of 127.0.0.1, twice)"
+        if host in ("", "0.0.0.0", "::")
+        else ""
+    )
+    return (
+        f"warning: listening on {where}, reachable from the network: only a browser given the "
+        f"token in the URL above gets in{hint}"
+    )
 
 
 def run(args: argparse.Namespace) -> int:

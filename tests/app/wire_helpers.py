@@ -49,7 +49,10 @@ class WireClient:
             self.closed.set()
 
     def send(self, message: _messages.Message) -> None:
-        self.ws.send(msgspec.msgpack.encode(message.as_serializable_dict()))
+        try:
+            self.ws.send(msgspec.msgpack.encode(message.as_serializable_dict()))
+        except Exception:  # closed by the server (a refused client): `closed` tells
+            pass
 
     def set_value(self, handle, value) -> None:
         """What a browser sends when the user moves `handle` to `value` (or a crafted one)."""

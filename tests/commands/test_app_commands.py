@@ -54,6 +54,7 @@ def test_serve_hands_the_cache_size_to_the_explorer_and_stops_it(monkeypatch, ca
         def __init__(self, paths, model, host, port, model_label="", cache_mb=None):
             seen.update(host=host, cache_mb=cache_mb)
             self.catalog, self.url = [], "http://127.0.0.1:1"
+            self.reachable_from_network = False
 
         def stop(self):
             seen["stopped"] = True
@@ -66,6 +67,52 @@ def test_serve_hands_the_cache_size_to_the_explorer_and_stops_it(monkeypatch, ca
     assert main(["serve", "--model", "untrained", "--cache-mb", "64"]) == 0
     assert seen == {"host": "127.0.0.1", "cache_mb": 64, "stopped": True}
     assert "PilotNet explorer: http://127.0.0.1:1" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv, says",
+    [
+        (["--port", "-1"], "--port -1: not a port number"),
+        (["--port", "70000"], "--port 70000: not a port number"),
+        (["--host", "no-such-host.invalid"], "--host 'no-such-host.invalid': no such address"),
+        (["--host", "192.0.2.1"], "--host '192.0.2.1': cannot listen there"),  # not this machine's
+    ],
+)
+def test_serve_refuses_an_address_it_cannot_listen_on_at_once_in_one_line(argv, says, capsys):
+    import time
+
+    t0 = time.monotonic()
+    assert main(["serve", "--model", "untrained", *argv]) == 1
+    assert time.monotonic() - t0 < 10
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0], err
+
+
+def test_serve_on_the_network_prints_the_url_with_its_token_and_a_warning(tmp_path, capsys):
+    """A real server on 0.0.0.0: the printed URL carries the token the server requires."""
+    import types
+
+    import pilotnet.commands.serve as serve_cmd
+
+    def interrupt(_seconds):
+        raise KeyboardInterrupt
+
+    log = write_drive(tmp_path / "d.mcap", 2)
+    saved = serve_cmd.time
+    serve_cmd.time = types.SimpleNamespace(sleep=interrupt)
+    try:
+        assert (
+            main(["serve", str(log), "--model", "untrained", "--host", "0.0.0.0", "--port", "0"])
+            == 0
+        )
+    finally:
+        serve_cmd.time = saved
+    out = capsys.readouterr().out
+    url = next(line for line in out.splitlines() if line.startswith("PilotNet explorer:"))
+    assert "/?websocket=ws://127.0.0.1:" in url and "?token=" in url
+    assert (
+        "warning: listening on all of this machine's addresses, reachable from the network" in out
+    )
 
 
 def test_export_monitor_writes_a_png_and_refuses_to_overwrite(tmp_path, capsys):
