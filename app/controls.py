@@ -15,6 +15,7 @@ import viser
 
 from app.catalog import read_sidecar_roi, write_sidecar_roi
 from app.state import TabState
+from app.text import md_text
 from app.widgets import Widgets
 from pilotnet.errors import PilotNetError
 from pilotnet.model.roi import Roi
@@ -121,7 +122,8 @@ class Controls:
             roi, editable = side or self.default_roi, True
             note = (
                 f"No ROI in this log: {'your saved ROI' if side else 'the model default'} is used. "
-                f"Move the sliders; saving writes `{info.path.name}.roi.json` next to the log."
+                f"Move the sliders; saving writes <code>{md_text(info.path.name)}.roi.json</code> "
+                "next to the log."
             )
         w = self.w
         with self.quietly():

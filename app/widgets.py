@@ -10,6 +10,7 @@ import viser
 
 from app import assets, monitor
 from app.catalog import RecordingInfo
+from app.text import html_text, md_text
 from pilotnet.explain.shift import DEFAULT_CLASS1_SHARE
 from pilotnet.options import DEFAULT_METHOD, METHODS
 
@@ -59,7 +60,7 @@ class Widgets:
         with gui.add_folder("Help", expand_by_default=False):
             gui.add_markdown(assets.help_html())
             if model_label:
-                gui.add_markdown(f"Model: `{model_label}`")
+                gui.add_markdown(f"Model: <code>{md_text(model_label)}</code>")
         self._add_views(gui)
 
     def _add_browsing(self, gui, catalog: Sequence[RecordingInfo], first: int, n: int) -> None:
@@ -134,8 +135,9 @@ class Widgets:
 
 
 def recordings_table(catalog: Sequence[RecordingInfo]) -> str:
+    """The recordings as an HTML table (their names escaped: they come from the files)."""
     rows = "".join(
-        f"<tr><td>{i.name}</td><td>{'-' if i.error else f'{i.duration_s:.1f} s'}</td>"
+        f"<tr><td>{html_text(i.name)}</td><td>{'-' if i.error else f'{i.duration_s:.1f} s'}</td>"
         f"<td>{'-' if i.error else i.frames}</td>"
         f"<td>{'?' if i.error else ('yes' if i.has_steering else 'no')}</td></tr>"
         for i in catalog

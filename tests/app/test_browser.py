@@ -28,6 +28,9 @@ ARGS = [
     "--disable-component-update",
     "--disable-sync",
     "--no-first-run",
+    # A foreign site for the Origin test, served on this machine (a public address would be
+    # Chromium's to block before the server could refuse it).
+    "--host-resolver-rules=MAP evil.example.com 127.0.0.1",
 ]
 
 playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
@@ -385,3 +388,105 @@ def test_a_broken_recording_gives_a_notification_and_the_server_keeps_answering(
     assert s2.rendered.error is None and s2.rendered.monitor is not None
     page.context.close()
     page2.context.close()
+
+
+WS_PROBE_JS = """async ([url, protocol, wait_ms]) => new Promise((resolve) => {
+  const ws = new WebSocket(url, [protocol]);
+  let messages = 0;
+  ws.binaryType = "arraybuffer";
+  ws.onmessage = () => { messages += 1; };
+  ws.onclose = (e) => resolve({code: e.code, messages});
+  setTimeout(() => { resolve({code: null, messages}); ws.close(); }, wait_ms);
+})"""
+
+
+def probe_websocket(page, port: int, wait_ms: int) -> dict:
+    """Open a websocket to the explorer from `page`'s own script; its close code (None: still
+    open after `wait_ms`) and how many messages came."""
+    import viser
+
+    url = f"ws://127.0.0.1:{port}"
+    return page.evaluate(WS_PROBE_JS, [url, f"viser-v{viser.__version__}", wait_ms])
+
+
+def test_a_page_of_another_origin_is_refused_and_the_servers_own_page_is_not(browser, explorer):
+    """A script on another site (http://evil.example.com, a test server on this machine) opens
+    a websocket to the explorer on 127.0.0.1: it is closed as a policy violation before any
+    message, and no tab is made for it. The same script on the explorer's own page stays
+    connected and is sent the GUI."""
+    import http.server
+    import threading
+
+    from app.access import REFUSED
+
+    class Page(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):  # noqa: N802 (the standard library's name)
+            body = b"<html><body><p>a page of another site</p></body></html>"
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html")
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *_args):
+            pass
+
+    site = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Page)
+    threading.Thread(target=site.serve_forever, daemon=True).start()
+    context = browser.new_context()
+    page = context.new_page()
+    try:
+        page.goto(f"http://evil.example.com:{site.server_address[1]}/")
+        before = set(explorer.sessions)
+        assert probe_websocket(page, explorer.port, 10000) == {"code": REFUSED, "messages": 0}
+        time.sleep(0.5)
+        assert set(explorer.sessions) == before, "a refused connection got a tab"
+        page.goto(explorer.url)
+        own = probe_websocket(page, explorer.port, 2000)
+        assert own["code"] is None and own["messages"] > 0
+    finally:
+        context.close()
+        site.shutdown()
+        site.server_close()
+
+
+def test_a_server_with_a_token_opens_a_tab_only_from_the_url_that_carries_it(browser, tmp_path):
+    from app.server import Explorer
+
+    ex = Explorer([write_drive(tmp_path / "t.mcap", n=3)], sensitive_model(), port=0, token="tk")
+    try:
+        context = browser.new_context()
+        page = context.new_page()
+        page.goto(f"http://127.0.0.1:{ex.port}")  # the address without the token
+        time.sleep(3.0)
+        assert not ex.sessions, "a tab without the token"
+        page.goto(ex.url)
+        wait_for(lambda: ex.sessions, what="a tab for the URL with the token")
+        context.close()
+    finally:
+        ex.stop()
+
+
+XSS_NAME = "<img src=x onerror=alert(1)>.mcap"
+
+
+def test_a_recording_named_with_markup_shows_its_name_as_text(browser, tmp_path):
+    """The recordings table (HTML), the ROI note (markdown) and the dropdown show the file's name
+    as written; no element is made from it and no script runs."""
+    from app.server import Explorer
+
+    ex = Explorer([write_drive(tmp_path / XSS_NAME, n=3)], sensitive_model(), port=0)
+    try:
+        context = browser.new_context(viewport={"width": 1600, "height": 1000})
+        page = context.new_page()
+        dialogs: list[str] = []
+        page.on("dialog", lambda d: (dialogs.append(d.message), d.dismiss()))
+        page.goto(ex.url)
+        page.get_by_text(XSS_NAME, exact=True).first.wait_for(timeout=30000)  # the table's cell
+        page.get_by_text("ROI", exact=True).first.click()  # opens the ROI folder: its note
+        page.get_by_text(f"{XSS_NAME}.roi.json").first.wait_for(timeout=10000)
+        assert page.locator("img[src='x']").count() == 0
+        assert not dialogs, f"a script ran: {dialogs}"
+        context.close()
+    finally:
+        ex.stop()
