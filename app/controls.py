@@ -1,8 +1,10 @@
 """The tab's controls: what each widget's callback does to the tab's state, and the ROI editor.
 
-A callback only writes the new value into the `TabState` (the workers do the work). While a
-worker moves a widget itself (playback moving the Frame slider), `quietly` keeps the widget's
-callback from echoing the value back.
+A callback only writes the new value into the `TabState` (the workers do the work), once it is
+checked (`app.inputs`): a value outside a slider's range is clamped, one that is not a number or
+not among a dropdown's options is refused, and the widget then shows what the state holds.
+While a worker moves a widget itself (playback moving the Frame slider), `quietly` keeps the
+widget's callback from echoing the value back.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import viser
 
+from app import inputs
 from app.catalog import read_sidecar_roi, write_sidecar_roi
 from app.state import TabState
 from app.text import md_text
@@ -54,27 +57,50 @@ class Controls:
             self.w.frame.value = i
 
     def wire(self) -> None:
-        w, update = self.w, self.tab.update
+        w = self.w
 
         def on(handle, fn):
             handle.on_update(lambda _event: None if self._quiet else fn())
 
-        on(w.frame, lambda: update(frame=int(w.frame.value)))
-        on(w.method, lambda: update(method=str(w.method.value)))
-        on(w.c1, lambda: update(class1_shift=int(w.c1.value)))
-        on(w.c2, lambda: update(class2_shift=int(w.c2.value)))
-        on(w.whole, lambda: update(whole_shift=int(w.whole.value)))
-        on(w.threshold, lambda: update(threshold=float(w.threshold.value)))
+        on(w.frame, lambda: self._number(w.frame, "frame", int, self.tab.frame_count() - 1))
+        on(w.method, self._choose_method)
+        for handle, field in (
+            (w.c1, "class1_shift"),
+            (w.c2, "class2_shift"),
+            (w.whole, "whole_shift"),
+            (w.dilation, "dilation_px"),
+            (w.step, "layer_step"),
+        ):
+            on(handle, lambda h=handle, f=field: self._number(h, f, int))
+        on(w.threshold, lambda: self._number(w.threshold, "threshold", float))
+        on(w.fps, lambda: self._number(w.fps, "fps", float))
         on(w.auto, self._toggle_auto)
-        on(w.dilation, lambda: update(dilation_px=int(w.dilation.value)))
-        on(w.step, lambda: update(layer_step=int(w.step.value)))
-        on(w.fps, lambda: update(fps=float(w.fps.value)))
         on(w.play, self._toggle_play)
         on(w.recording, self._select_recording)
         for h in (w.roi_left, w.roi_top, w.roi_width, w.roi_height):
             on(h, self._roi_moved)
         w.steps.on_click(lambda event: self._step(str(event.target.value)))
         w.roi_save.on_click(lambda event: self.save_roi(event.client))
+
+    def _number(self, handle, field: str, kind: type, hi: float | None = None) -> None:
+        """The slider's value, clamped, into the state's `field`; a refused one is put back."""
+        v = inputs.slider(handle, hi)
+        if v is None:
+            value = getattr(self.tab.snapshot(), field)
+        else:
+            value = int(round(v)) if kind is int else float(v)
+            self.tab.update(**{field: value})
+        if handle.value != value:
+            with self.quietly():
+                handle.value = value
+
+    def _choose_method(self) -> None:
+        method = inputs.choice(self.w.method.value, self.w.method.options)
+        if method is None:  # not a method this explorer has: the dropdown goes back
+            with self.quietly():
+                self.w.method.value = self.tab.snapshot().method
+            return
+        self.tab.update(method=method)
 
     def _toggle_auto(self) -> None:
         self.w.threshold.disabled = bool(self.w.auto.value)
@@ -86,13 +112,19 @@ class Controls:
 
     def _step(self, which: str) -> None:
         n = self.tab.frame_count()
-        delta = STEPS[which]
+        delta = STEPS.get(which)
+        if delta is None:
+            return  # not one of the buttons
         self.w.frame.value = int(np.clip(self.tab.snapshot().frame + delta, 0, max(0, n - 1)))
 
     def _select_recording(self) -> None:
         labels = [i.label() for i in self.tab.catalog]
-        value = str(self.w.recording.value)
-        if value not in labels:
+        value = self.w.recording.value
+        if inputs.choice(value, labels) is None:
+            info = self.tab.info()
+            if info is not None:  # not a recording of this server: the dropdown goes back
+                with self.quietly():
+                    self.w.recording.value = info.label()
             return
         idx = labels.index(value)
         info = self.tab.catalog[idx]
@@ -138,14 +170,32 @@ class Controls:
             w.roi_save.disabled = not editable
             w.roi_note.content = note
 
+    def _show_roi(self, roi: Roi | None) -> None:
+        """Put the ROI sliders back on `roi` (None: the ROI in force without the user's edit)."""
+        if roi is None:
+            self.sync_roi()
+            return
+        w = self.w
+        with self.quietly():
+            for h, v in zip(
+                (w.roi_left, w.roi_top, w.roi_width, w.roi_height),
+                (roi.left, roi.top, roi.width, roi.height),
+                strict=True,
+            ):
+                h.value = round(float(v), 2)
+
     def _roi_moved(self) -> None:
         info = self.tab.info()
         if info is None or info.log_roi is not None:
             return  # the log's own ROI is not editable
         w = self.w
-        left, top = float(w.roi_left.value), float(w.roi_top.value)
-        width = min(float(w.roi_width.value), 1.0 - left)
-        height = min(float(w.roi_height.value), 1.0 - top)
+        values = [inputs.slider(h) for h in (w.roi_left, w.roi_top, w.roi_width, w.roi_height)]
+        if any(v is None for v in values):
+            self._show_roi(self.tab.snapshot().roi_override)  # refused: back to the ROI in force
+            return
+        left, top = values[0], values[1]
+        width = min(values[2], 1.0 - left)
+        height = min(values[3], 1.0 - top)
         try:
             self.tab.update(roi_override=Roi(left, top, width, height))
         except ValueError:

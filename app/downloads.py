@@ -1,5 +1,6 @@
 """The tab's Export folder: the monitor and paper figures sent at once, and the video and
-analysed log written in a background thread with the progress bar."""
+analysed log written in a background thread with the progress bar, stopped by its Cancel
+button or when the tab closes."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from pathlib import Path
 
 import viser
 
+from app import inputs
 from app.catalog import RecordingInfo
 from app.export import (
     analysed_name,
@@ -22,7 +24,11 @@ from app.export import (
 from app.shiftview import CurveRequest, CurveWorker
 from app.state import Rendered, TabState
 from app.threads import run_in_background_priority
-from app.widgets import FIGURE_LABELS, Widgets
+from app.widgets import FIGURE_FORMATS, FIGURE_LABELS, Widgets
+
+
+class ExportCancelled(Exception):
+    """Raised from an export's progress callback to stop it."""
 
 
 class Downloads:
@@ -32,6 +38,7 @@ class Downloads:
         self.tab, self.w, self.rendered, self.curves = tab, widgets, rendered, curves
         self.client = widgets.client
         self._thread: threading.Thread | None = None
+        self._cancel = threading.Event()
 
     def wire(self) -> None:
         w = self.w
@@ -39,6 +46,17 @@ class Downloads:
         w.fig_export.on_click(lambda event: self.export_paper_figure(event.client))
         w.video.on_click(lambda event: self.start_export("video"))
         w.analysed.on_click(lambda event: self.start_export("analysed"))
+        w.cancel.on_click(lambda event: self.cancel())
+
+    def cancel(self) -> None:
+        """Stop the running export at its next frame (the tab's close calls it too)."""
+        self._cancel.set()
+
+    def join(self, timeout: float | None = None) -> bool:
+        """Wait for the running export to end; whether none is running now."""
+        if self._thread is not None:
+            self._thread.join(timeout)
+        return self._thread is None or not self._thread.is_alive()
 
     def export_name(self, kind: str, ext: str) -> str:
         s = self.rendered.state or self.tab.snapshot()
@@ -66,8 +84,11 @@ class Downloads:
                 "Nothing to export yet", "The monitor has not rendered.", auto_close_seconds=4
             )
             return
-        kind = FIGURE_LABELS[str(self.w.fig_kind.value)]
-        fmt = str(self.w.fig_format.value)
+        kind = FIGURE_LABELS.get(inputs.choice(self.w.fig_kind.value, FIGURE_LABELS) or "")
+        fmt = inputs.choice(self.w.fig_format.value, FIGURE_FORMATS)
+        if kind is None or fmt is None:
+            target.add_notification("Nothing exported", "Unknown figure or format.", color="red")
+            return
         threshold = None if s.auto_threshold else s.threshold
         res = self.curves.get(CurveRequest(self.rendered.key, threshold, s.dilation_px))
         note = target.add_notification(
@@ -103,9 +124,15 @@ class Downloads:
                 "Nothing to export", "Open a readable recording first.", auto_close_seconds=4
             )
             return
-        lo, hi = (int(v) for v in self.w.range.value)
-        hi = min(hi, info.frames - 1)
+        frames = inputs.index_range(self.w.range.value, info.frames - 1)
+        if frames is None:
+            self.client.add_notification(
+                "Nothing exported", "The frame range is not a range of this log.", color="red"
+            )
+            return
+        lo, hi = frames
         method = self.tab.snapshot().method
+        self._cancel.clear()
         self._thread = threading.Thread(
             target=self._run_export, args=(kind, info, lo, hi, method), daemon=True
         )
@@ -115,8 +142,11 @@ class Downloads:
         run_in_background_priority()
         bar = self.w.progress
         bar.value, bar.visible, bar.animated = 0.0, True, True
+        self.w.cancel.visible = True
 
         def progress(done: int, total: int) -> None:
+            if self._cancel.is_set() or self.tab.closed.is_set():
+                raise ExportCancelled
             bar.value = 100.0 * done / max(1, total)
 
         try:
@@ -139,8 +169,12 @@ class Downloads:
             self.client.add_notification(
                 "Export done", f"{name} ({len(data) / 1e6:.1f} MB)", auto_close_seconds=6
             )
+        except ExportCancelled:  # the temporary folder is already gone
+            if not self.tab.closed.is_set():
+                self.client.add_notification("Export cancelled", name, auto_close_seconds=4)
         except Exception as e:  # reported to the user; the temporary folder is already gone
             traceback.print_exc()
             self.client.add_notification("Export failed", f"{type(e).__name__}: {e}", color="red")
         finally:
             bar.visible = False
+            self.w.cancel.visible = False

@@ -108,12 +108,12 @@ class MonitorWorker:
             if closed.is_set():
                 break
             self.tab.dirty.clear()
-            if s.playing and time.monotonic() >= self._next_tick:
-                self._advance()
-            wait = 1.0 / MAX_PUSH_HZ - (time.monotonic() - last_push)
-            if wait > 0:
-                time.sleep(wait)
             try:
+                if s.playing and time.monotonic() >= self._next_tick:
+                    self._advance()
+                wait = 1.0 / MAX_PUSH_HZ - (time.monotonic() - last_push)
+                if wait > 0:
+                    time.sleep(wait)
                 state, changed_at = self.tab.snapshot_timed()
                 self._render_started = changed_at
                 self.render(state)
@@ -126,7 +126,8 @@ class MonitorWorker:
         s = self.tab.snapshot()
         n = self.tab.frame_count()
         nxt = s.frame + 1 if s.frame + 1 < n else 0
-        self._next_tick = max(self._next_tick + 1.0 / s.fps, time.monotonic() - 0.5)
+        period = 1.0 / max(1.0, s.fps)  # the controls clamp it; a bad rate must not stop playback
+        self._next_tick = max(self._next_tick + period, time.monotonic() - 0.5)
         self.tab.update(frame=nxt)
         self.controls.show_frame(nxt)
 

@@ -85,8 +85,10 @@ class ClientSession:
         self.panels.start()
 
     def close(self) -> None:
+        """Stop the workers and the work under way (shift test, export): the tab is gone."""
         self.tab.closed.set()
         self.tab.dirty.set()
         self.panels.wake()
         self.curves.close()
+        self.downloads.cancel()
         self.frames.close()

@@ -77,6 +77,13 @@ class CurveStore:
             self._running[req] = threading.Event()
             return None
 
+    def abandon(self, req: CurveRequest) -> None:
+        """Give up a claimed request without a result: the tabs waiting for it ask again."""
+        with self._lock:
+            done = self._running.pop(req, None)
+        if done is not None:
+            done.set()
+
     def put(self, req: CurveRequest, res: ShiftTestResult | str) -> None:
         with self._lock:
             self._results.put(req, res, _result_nbytes(res))
@@ -137,13 +144,21 @@ def predict_roi(model: torch.nn.Module, roi_rgb: np.ndarray) -> float:
         return float(model(to_network_input(roi_rgb, Roi(0, 0, 1, 1)))[0, 0])
 
 
-# A shift test costs a few seconds of CPU and cannot be interrupted: start one only when the
-# frame has stayed put this long (stepping through frames never starts one per frame).
+# A shift test costs a few seconds of CPU: start one only when the frame has stayed put this
+# long (stepping through frames never starts one per frame).
 DEBOUNCE_S = 1.0
 
 
+class Closed(Exception):
+    """Raised inside a closed worker's model: the work under way is not wanted any more."""
+
+
 class CurveWorker:
-    """Computes `shift_test` for the latest request in a background thread (own model copy)."""
+    """Computes `shift_test` for the latest request in a background thread (own model copy).
+
+    Its model stops working once the worker is closed (with its tab): every layer checks first,
+    so a shift test, or an export running on this model, ends at its next forward pass.
+    """
 
     def __init__(
         self,
@@ -152,6 +167,15 @@ class CurveWorker:
         store: CurveStore | None = None,
     ):
         self.model = copy.deepcopy(model).eval()
+
+        # A plain function, not a bound method: copies of this model (an export's Analyzer)
+        # share it rather than deep-copying the worker.
+        def check_open(_module, _inputs) -> None:
+            if self._closed:
+                raise Closed("the tab has closed")
+
+        for layer in self.model.modules():
+            layer.register_forward_pre_hook(check_open)
         self._on_done = on_done
         self._lock = threading.Lock()
         self._wake = threading.Event()
@@ -176,6 +200,11 @@ class CurveWorker:
     def close(self) -> None:
         self._closed = True
         self._wake.set()
+
+    def join(self, timeout: float | None = None) -> bool:
+        """Wait for the worker's thread to end; whether it has."""
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
 
     def _run(self) -> None:
         run_in_background_priority()
@@ -202,21 +231,30 @@ class CurveWorker:
                         return
                 self._on_done()
                 continue
-            res: ShiftTestResult | str = "shift test failed: interrupted"
-            try:
-                res = shift_test(
-                    self.model,
-                    frame,
-                    roi,
-                    shifts=DEFAULT_SHIFTS,
-                    threshold=req.threshold,
-                    dilation_px=req.dilation_px,
-                    method=method,
-                )
-            except Exception as e:  # shown in the panel instead of the plot
-                traceback.print_exc()
-                res = f"shift test failed: {type(e).__name__}: {e}"
-            finally:  # whatever happened, tabs waiting on this request are released
-                self.store.put(req, res)
-                self.computed += 1
+            self._compute(req, frame, roi, method)
             self._on_done()
+
+    def _compute(self, req: CurveRequest, frame: np.ndarray, roi: Roi, method: str) -> None:
+        """Run the test for `req` and store its result; a test cut short by `close` stores none
+        (the tabs waiting for it are released and ask again)."""
+        try:
+            res: ShiftTestResult | str = shift_test(
+                self.model,
+                frame,
+                roi,
+                shifts=DEFAULT_SHIFTS,
+                threshold=req.threshold,
+                dilation_px=req.dilation_px,
+                method=method,
+            )
+        except Closed:
+            self.store.abandon(req)
+            return
+        except BaseException as e:  # shown in the panel instead of the plot
+            if not isinstance(e, Exception):
+                self.store.put(req, "shift test failed: interrupted")  # tabs waiting are released
+                raise
+            traceback.print_exc()
+            res = f"shift test failed: {type(e).__name__}: {e}"
+        self.store.put(req, res)
+        self.computed += 1

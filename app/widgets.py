@@ -114,6 +114,7 @@ class Widgets:
         self.video = gui.add_button("Export video (MP4)", icon=viser.Icon.MOVIE)
         self.analysed = gui.add_button("Export analysed log (MCAP)", icon=viser.Icon.DATABASE)
         self.progress = gui.add_progress_bar(0.0, visible=False)
+        self.cancel = gui.add_button("Cancel export", icon=viser.Icon.PLAYER_STOP, visible=False)
 
     def _add_views(self, gui) -> None:
         """The wide panel with the monitor, layers and shift-test images."""
