@@ -28,6 +28,9 @@ ARGS = [
     "--disable-component-update",
     "--disable-sync",
     "--no-first-run",
+    # A foreign site for the Origin test, served on this machine (a public address would be
+    # Chromium's to block before the server could refuse it).
+    "--host-resolver-rules=MAP evil.example.com 127.0.0.1",
 ]
 
 playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
@@ -53,14 +56,16 @@ def wait_for(pred, timeout: float = 30.0, what: str = "condition"):
 @pytest.fixture(scope="module")
 def explorer(tmp_path_factory):
     from app.server import Explorer
+    from app.threads import compute_threads
 
     folder = tmp_path_factory.mktemp("logs")
     write_drive(folder / "a_drive.mcap", n=12)
     (folder / "b_broken.mcap").write_bytes(b"this is not an MCAP file")
     write_drive(folder / "c_corrupt_frame.mcap", n=3, corrupt={0})
-    ex = Explorer([folder], sensitive_model(), host="127.0.0.1", port=0)
-    yield ex
-    ex.stop()
+    with compute_threads(1):  # as `pilotnet serve` runs it
+        ex = Explorer([folder], sensitive_model(), host="127.0.0.1", port=0)
+        yield ex
+        ex.stop()
 
 
 @pytest.fixture(scope="module")
@@ -155,9 +160,9 @@ def test_moving_frame_changes_the_image(browser, explorer):
 
 def test_the_time_text_catches_up_after_quick_steps(browser, explorer, monkeypatch):
     """Steps faster than the text's rate still end with the text naming the frame shown."""
-    import app.session
+    import app.render
 
-    monkeypatch.setattr(app.session, "TEXT_HZ", 0.2)  # every step within 5 s is held back
+    monkeypatch.setattr(app.render, "TEXT_HZ", 0.2)  # every step within 5 s is held back
     page, session = open_tab(browser, explorer)
     # Five key presses 30 ms apart, in the page: quicker than Playwright's own round trips.
     page.evaluate(
@@ -172,7 +177,7 @@ def test_the_time_text_catches_up_after_quick_steps(browser, explorer, monkeypat
         widget_id(page, "Frame"),
     )
     wait_for(lambda: session.rendered.state.frame == 5, what="frame 5 rendered")
-    wait_for(lambda: "frame 6 of 12" in session.gui_time.content, what="the text for frame 5")
+    wait_for(lambda: "frame 6 of 12" in session.widgets.time.content, what="the text for frame 5")
     page.get_by_text("frame 6 of 12").wait_for()
     page.context.close()
 
@@ -249,22 +254,22 @@ def test_play_advances_the_frames_and_pause_stops_them(browser, explorer):
 
 def test_the_layer_panel_is_drawn_for_paused_frames_only(browser, explorer, monkeypatch):
     """A step followed soon by "Play" draws no panels for the stepped frame; pausing does."""
-    import app.session
+    import app.panels
 
     # The step's panels wait for 3 s of quiet (0.6 s by default): time for Play to arrive.
-    monkeypatch.setattr(app.session, "SETTLE_S", 3.0)
+    monkeypatch.setattr(app.panels, "SETTLE_S", 3.0)
     page, session = open_tab(browser, explorer)
-    wait_for(lambda: session._layers_key is not None, what="the first frame's layer panel")
-    first = session._layers_key
+    wait_for(lambda: session.panels.layers_key is not None, what="the first frame's layer panel")
+    first = session.panels.layers_key
     move_slider(page, "Frame", "ArrowRight", 1)
     page.get_by_label("Play").check()
     wait_for(lambda: session.snapshot().playing, what="playback on the server")
     wait_for(lambda: session.rendered.state.frame >= 4, what="playback to reach frame 4")
     time.sleep(3.5)  # with the panels' settle time over, a stale panel would have come
-    assert session._layers_key == first, "panels were drawn while playing"
+    assert session.panels.layers_key == first, "panels were drawn while playing"
     page.get_by_label("Play").uncheck()
-    wait_for(lambda: session._layers_key != first, what="the paused frame's layer panel")
-    assert session._layers_key[0][1] == session.rendered.state.frame
+    wait_for(lambda: session.panels.layers_key != first, what="the paused frame's layer panel")
+    assert session.panels.layers_key.frame.frame == session.rendered.state.frame
     page.context.close()
 
 
@@ -273,21 +278,23 @@ def test_the_3d_view_follows_a_frame_only_after_a_longer_quiet_than_the_panels(
 ):
     """Stepping a frame every second redraws the layer panel for each frame but leaves the 3D
     view on the first; once the steps stop, the 3D view follows the last frame."""
-    import app.session
+    import app.panels
 
-    monkeypatch.setattr(app.session, "SETTLE_S", 0.3)
-    monkeypatch.setattr(app.session, "SCENE_SETTLE_S", 2.5)
+    monkeypatch.setattr(app.panels, "SETTLE_S", 0.3)
+    monkeypatch.setattr(app.panels, "SCENE_SETTLE_S", 2.5)
     page, session = open_tab(browser, explorer)
-    wait_for(lambda: session._scene_key is not None, what="the first frame's 3D view")
-    first = session._scene_key
+    wait_for(lambda: session.panels.scene_key is not None, what="the first frame's 3D view")
+    first = session.panels.scene_key
     handle = slider_handle(page, "Frame")
     handle.focus()
     for step in (1, 2, 3):
         handle.press("ArrowRight")
-        wait_for(lambda s=step: session._layers_key[0][1] == s, what=f"frame {step}'s layers")
-        time.sleep(max(0.0, 1.0 - (time.monotonic() - session._changed_at)))
-        assert session._scene_key == first, "the 3D view followed a frame passed in a second"
-    wait_for(lambda: session._scene_key[1] == 3, timeout=10, what="the 3D view at frame 3")
+        wait_for(
+            lambda s=step: session.panels.layers_key.frame.frame == s, what=f"frame {step}'s layers"
+        )
+        time.sleep(max(0.0, 1.0 - (time.monotonic() - session.tab.changed_at)))
+        assert session.panels.scene_key == first, "the 3D view followed a frame passed in a second"
+    wait_for(lambda: session.panels.scene_key.frame == 3, timeout=10, what="the 3D view at frame 3")
     page.context.close()
 
 
@@ -381,3 +388,105 @@ def test_a_broken_recording_gives_a_notification_and_the_server_keeps_answering(
     assert s2.rendered.error is None and s2.rendered.monitor is not None
     page.context.close()
     page2.context.close()
+
+
+WS_PROBE_JS = """async ([url, protocol, wait_ms]) => new Promise((resolve) => {
+  const ws = new WebSocket(url, [protocol]);
+  let messages = 0;
+  ws.binaryType = "arraybuffer";
+  ws.onmessage = () => { messages += 1; };
+  ws.onclose = (e) => resolve({code: e.code, messages});
+  setTimeout(() => { resolve({code: null, messages}); ws.close(); }, wait_ms);
+})"""
+
+
+def probe_websocket(page, port: int, wait_ms: int) -> dict:
+    """Open a websocket to the explorer from `page`'s own script; its close code (None: still
+    open after `wait_ms`) and how many messages came."""
+    import viser
+
+    url = f"ws://127.0.0.1:{port}"
+    return page.evaluate(WS_PROBE_JS, [url, f"viser-v{viser.__version__}", wait_ms])
+
+
+def test_a_page_of_another_origin_is_refused_and_the_servers_own_page_is_not(browser, explorer):
+    """A script on another site (http://evil.example.com, a test server on this machine) opens
+    a websocket to the explorer on 127.0.0.1: it is closed as a policy violation before any
+    message, and no tab is made for it. The same script on the explorer's own page stays
+    connected and is sent the GUI."""
+    import http.server
+    import threading
+
+    from app.access import REFUSED
+
+    class Page(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):  # noqa: N802 (the standard library's name)
+            body = b"<html><body><p>a page of another site</p></body></html>"
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html")
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *_args):
+            pass
+
+    site = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Page)
+    threading.Thread(target=site.serve_forever, daemon=True).start()
+    context = browser.new_context()
+    page = context.new_page()
+    try:
+        page.goto(f"http://evil.example.com:{site.server_address[1]}/")
+        before = set(explorer.sessions)
+        assert probe_websocket(page, explorer.port, 10000) == {"code": REFUSED, "messages": 0}
+        time.sleep(0.5)
+        assert set(explorer.sessions) == before, "a refused connection got a tab"
+        page.goto(explorer.url)
+        own = probe_websocket(page, explorer.port, 2000)
+        assert own["code"] is None and own["messages"] > 0
+    finally:
+        context.close()
+        site.shutdown()
+        site.server_close()
+
+
+def test_a_server_with_a_token_opens_a_tab_only_from_the_url_that_carries_it(browser, tmp_path):
+    from app.server import Explorer
+
+    ex = Explorer([write_drive(tmp_path / "t.mcap", n=3)], sensitive_model(), port=0, token="tk")
+    try:
+        context = browser.new_context()
+        page = context.new_page()
+        page.goto(f"http://127.0.0.1:{ex.port}")  # the address without the token
+        time.sleep(3.0)
+        assert not ex.sessions, "a tab without the token"
+        page.goto(ex.url)
+        wait_for(lambda: ex.sessions, what="a tab for the URL with the token")
+        context.close()
+    finally:
+        ex.stop()
+
+
+XSS_NAME = "<img src=x onerror=alert(1)>.mcap"
+
+
+def test_a_recording_named_with_markup_shows_its_name_as_text(browser, tmp_path):
+    """The recordings table (HTML), the ROI note (markdown) and the dropdown show the file's name
+    as written; no element is made from it and no script runs."""
+    from app.server import Explorer
+
+    ex = Explorer([write_drive(tmp_path / XSS_NAME, n=3)], sensitive_model(), port=0)
+    try:
+        context = browser.new_context(viewport={"width": 1600, "height": 1000})
+        page = context.new_page()
+        dialogs: list[str] = []
+        page.on("dialog", lambda d: (dialogs.append(d.message), d.dismiss()))
+        page.goto(ex.url)
+        page.get_by_text(XSS_NAME, exact=True).first.wait_for(timeout=30000)  # the table's cell
+        page.get_by_text("ROI", exact=True).first.click()  # opens the ROI folder: its note
+        page.get_by_text(f"{XSS_NAME}.roi.json").first.wait_for(timeout=10000)
+        assert page.locator("img[src='x']").count() == 0
+        assert not dialogs, f"a script ran: {dialogs}"
+        context.close()
+    finally:
+        ex.stop()
