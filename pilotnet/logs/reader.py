@@ -27,6 +27,7 @@ from pilotnet.errors import RecordingError
 from pilotnet.logs.format import LABELS_TOPIC, METADATA_NAME, get_field, sniff_image_format
 from pilotnet.logs.images import UnsupportedImageError, decode_image_message
 from pilotnet.logs.index import McapIndex, TopicIndex, normalize_schema_name
+from pilotnet.logs.limits import ReadLimits
 from pilotnet.logs.steering import (
     STEERING_KINDS,
     STEERING_UNITS,
@@ -94,8 +95,11 @@ class Recording:
         steering_ratio: float | None = None,
         max_gap_s: float = 0.5,
         cache_chunks: int = 8,
+        limits: ReadLimits | None = None,
     ):
         self.path = Path(path)
+        self.limits = limits or ReadLimits()
+        self._steering_failures = 0
         self.warnings: list[str] = []
         self._max_gap_ns = int(max_gap_s * 1e9)
         self._open_args = dict(
@@ -107,13 +111,14 @@ class Recording:
             steering_ratio=steering_ratio,
             max_gap_s=max_gap_s,
             cache_chunks=cache_chunks,
+            limits=limits,
         )
         if steering_unit is not None and steering_unit not in STEERING_UNITS:
             raise RecordingError(
                 f"{self.path}: steering unit {steering_unit!r} is not one of {', '.join(STEERING_UNITS)}"
             )
 
-        self._log = McapIndex(self.path, cache_chunks, warn=self._warn)
+        self._log = McapIndex(self.path, cache_chunks, warn=self._warn, limits=self.limits)
         self.notes: list[str] = self._log.notes  # one list: decoding adds notes later
         self.topics: dict[str, TopicIndex] = self._log.topics
         self.metadata: dict[str, dict[str, str]] = self._log.metadata
@@ -160,6 +165,13 @@ class Recording:
             )
         elif meta.get("camera_topic") in cams:
             chosen, why = meta["camera_topic"], "named in the log's metadata"
+        elif meta.get("camera_topic") in self.topics:
+            # Another image topic (the labels) must not stand in for the camera unnoticed.
+            t = meta["camera_topic"]
+            raise RecordingError(
+                f"{self.path}: the camera topic {t} named in the log's metadata carries "
+                f"{self.topics[t].schema_name or 'no readable schema'!r}, not images"
+            )
         else:
 
             def rank(t: str) -> tuple:
@@ -407,7 +419,7 @@ class Recording:
         j = self._check(i)
         if self._camera_kind != "compressed":
             return None
-        _, msg = self._log.message(self._camera, j)
+        msg = self._message(self._camera, j)
         data = get_field(msg, "data", b"")
         data = base64.b64decode(data) if isinstance(data, str) else bytes(data)
         return data if sniff_image_format(data) else None
@@ -419,19 +431,30 @@ class Recording:
         return i % n
 
     def _image(self, idx: TopicIndex, kind: str, j: int, unchanged: bool) -> np.ndarray:
+        msg = self._message(idx, j)
         try:
-            _, msg = self._log.message(idx, j)
-            return decode_image_message(kind, msg, unchanged)
-        except RecordingError:
-            raise
+            return decode_image_message(kind, msg, unchanged, self.limits.max_image_pixels)
         except UnsupportedImageError as e:
             raise RecordingError(f"{self.path}: {idx.topic}: {e}") from None
         except Exception as e:
-            t = int(idx.times_ns[j])
-            raise CorruptFrameError(
-                f"{self.path}: frame {j} of {idx.topic} (t={t} ns) is corrupt: {str(e).splitlines()[0][:160] if str(e) else type(e).__name__}",
-                j,
-            ) from None
+            raise self._corrupt(idx, j, e) from None
+
+    def _message(self, idx: TopicIndex, j: int) -> Any:
+        """Message j of a topic, decoded; CorruptFrameError naming it when it cannot be read."""
+        try:
+            return self._log.message(idx, j)[1]
+        except RecordingError:
+            raise
+        except Exception as e:
+            raise self._corrupt(idx, j, e) from None
+
+    def _corrupt(self, idx: TopicIndex, j: int, e: BaseException) -> CorruptFrameError:
+        t = int(idx.times_ns[j])
+        reason = str(e).splitlines()[0][:200] if str(e) else type(e).__name__
+        what = "frame" if idx is self._camera else "message"
+        return CorruptFrameError(
+            f"{self.path}: {what} {j} of {idx.topic} (t={t} ns) is corrupt: {reason}", j
+        )
 
     def __getitem__(self, i: int) -> Frame:
         i = self._check(i)
@@ -486,8 +509,20 @@ class Recording:
             return self._steering_value(msg)
         except RecordingError:
             raise
-        except Exception:
+        except Exception as e:
+            self._steering_failed(j, e)
             return math.nan
+
+    def _steering_failed(self, j: int, e: BaseException) -> None:
+        """A steering message that does not read is missing steering, and is said to be."""
+        self._steering_failures += 1
+        if self._steering_failures <= 10:
+            reason = str(e).splitlines()[0][:160] if str(e) else type(e).__name__
+            self._warn(
+                f"steering message {j} of {self.steering_topic} is unreadable ({reason}); "
+                "its frames get no steering from it"
+                + ("; further failures are not listed" if self._steering_failures == 10 else "")
+            )
 
     def steering_samples(self) -> tuple[np.ndarray, np.ndarray]:
         """(times int64 (M,), 1/r float64 (M,)) of every steering message, at its own rate."""
@@ -585,7 +620,7 @@ class Recording:
         j = self.message_index(topic, i, tolerance_s)
         if j is None:
             return None
-        return self._log.message(self.topics[topic], j)[1]
+        return self._message(self.topics[topic], j)
 
     def info(self) -> dict:
         """What `pilotnet info` prints: frames, topics, size, duration, rate, steering and assumptions."""
