@@ -470,7 +470,8 @@ class McapIndex:
         return summary
 
     def _record_limit(self) -> int:
-        return min(self._file_size, self.limits.max_chunk_bytes)
+        """The most a summary, message index or definition record may hold (a chunk has its own)."""
+        return min(self._file_size, max(self.limits.max_chunk_bytes, 64 * MIB))
 
     def _footer(self) -> tuple[int, int] | None:
         """(summary start, summary CRC) from the footer, or None when the file has no footer."""
