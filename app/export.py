@@ -11,6 +11,7 @@ import io
 import os
 import zipfile
 from collections.abc import Callable
+from fractions import Fraction
 from pathlib import Path
 
 import cv2
@@ -22,7 +23,7 @@ from app.analysis import DEFAULT_METHOD, Analyzer, FrameAnalysis
 from app.catalog import read_sidecar_roi
 from app.geometry import GroundCamera
 from app.monitor import FrameInfo
-from pilotnet.atomic import write_atomically
+from pilotnet.atomic import check_not_input, write_atomically
 from pilotnet.errors import PilotNetError
 from pilotnet.model.roi import Roi
 
@@ -88,11 +89,22 @@ def frame_range(n: int, start: int, end: int | None) -> range:
     return range(start, end + 1)
 
 
-def monitor_frame(rec, i: int, analyzer: Analyzer, roi: Roi, method: str, name: str) -> np.ndarray:
-    """The monitor image of frame i, or a placeholder saying why the frame cannot be shown."""
+def monitor_frame(
+    rec,
+    i: int,
+    analyzer: Analyzer,
+    roi: Roi,
+    method: str,
+    name: str,
+    failed: list[PilotNetError] | None = None,
+) -> np.ndarray:
+    """The monitor image of frame i, or a placeholder saying why the frame cannot be shown (the
+    error is appended to `failed` when given)."""
     try:
         frame = rec[i]
     except PilotNetError as e:
+        if failed is not None:
+            failed.append(e)
         return monitor.placeholder(f"frame {i}: {e}", (monitor.WIDTH, 836))
     a = analyzer.analyse(frame.image, roi, method)
     h, w = a.frame.shape[:2]
@@ -112,41 +124,94 @@ def export_video(
     fps: float | None = None,
     overwrite: bool = False,
     progress: Progress | None = None,
+    limits=None,
 ) -> Path:
-    """An MP4 (MPEG-4 Part 2, OpenCV's built-in encoder) of the monitor over frames start..end."""
+    """An MP4 (H.264, yuv420p, through PyAV's bundled FFmpeg: browsers and reports play it) of
+    the monitor over frames start..end. A range whose every frame is corrupt is refused."""
     from pilotnet.logs.reader import open_recording
 
     out = Path(out)
+    check_not_input(out, [recording])
     _check_target(out, overwrite)
-    with open_recording(recording) as rec:
+    with open_recording(recording, limits=limits) as rec:
         frames = frame_range(len(rec), start, end)
         roi = recording_roi(rec, Path(recording), model)
         analyzer = Analyzer(model)
         rate = fps or rec.fps or 10.0
+        if not (0 < rate <= 1000):
+            raise PilotNetError(f"{out}: frame rate {rate:g} is outside 0..1000 fps (pass --fps)")
+        failed: list[PilotNetError] = []
 
-        def write(tmp: Path) -> None:
-            writer, size = None, None
-            try:
-                for k, i in enumerate(frames):
-                    img = monitor_frame(rec, i, analyzer, roi, method, Path(recording).name)
-                    if writer is None:
-                        size = (img.shape[1], img.shape[0])
-                        fourcc = cv2.VideoWriter_fourcc(*"mp4v")
-                        writer = cv2.VideoWriter(str(tmp), fourcc, rate, size)
-                        if not writer.isOpened():
-                            raise PilotNetError(f"{out}: OpenCV cannot write MP4 video here")
-                    if (img.shape[1], img.shape[0]) != size:
-                        img = cv2.resize(img, size)  # a placeholder may differ in height
-                    writer.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-                    if progress:
-                        progress(k + 1, len(frames))
-            finally:
-                if writer is not None:
-                    writer.release()
+        def images():
+            for k, i in enumerate(frames):
+                yield monitor_frame(rec, i, analyzer, roi, method, Path(recording).name, failed)
+                if progress:
+                    progress(k + 1, len(frames))
+            if len(failed) == len(frames):
+                raise _all_corrupt(recording, frames, failed)
 
-        # The temporary keeps the real suffix last: OpenCV picks the container from it.
-        write_atomically(out, write, suffix=f".tmp{out.suffix}")
+        write_atomically(out, lambda tmp: write_h264(tmp, images(), rate), suffix=out.suffix)
     return out
+
+
+def _all_corrupt(recording, frames: range, failed: list[PilotNetError]) -> PilotNetError:
+    reason = str(failed[0]).split(" is corrupt: ", 1)[-1] if failed else "unreadable"
+    return PilotNetError(
+        f"{recording}: every frame of {frames[0]}..{frames[-1]} is corrupt (first: {reason}); "
+        "nothing was exported"
+    )
+
+
+def _warn_skipped(recording, failed: list[PilotNetError]) -> None:
+    import warnings
+
+    from pilotnet.logs.reader import RecordingWarning
+
+    listed = ", ".join(str(getattr(e, "index", "?")) for e in failed[:10])
+    more = ", ..." if len(failed) > 10 else ""
+    warnings.warn(
+        f"{recording}: {len(failed)} corrupt frames skipped ({listed}{more})",
+        RecordingWarning,
+        stacklevel=3,
+    )
+
+
+def write_h264(path: Path, images, rate: float) -> int:
+    """Encode uint8 RGB images as H.264 (libx264, yuv420p) in an MP4; returns the frame count.
+
+    Every image takes the first one's size (a placeholder may differ); odd sizes get one black
+    row or column, as yuv420p needs even ones."""
+    import av
+
+    count, size = 0, None
+    with av.open(str(path), "w", format="mp4") as container:
+        stream = None
+        for img in images:
+            if size is None:
+                size = (img.shape[1] + img.shape[1] % 2, img.shape[0] + img.shape[0] % 2)
+                stream = container.add_stream(
+                    "libx264", rate=Fraction(rate).limit_denominator(1001)
+                )
+                stream.width, stream.height, stream.pix_fmt = size[0], size[1], "yuv420p"
+                stream.options = {"crf": "20", "preset": "veryfast"}
+            if (img.shape[1], img.shape[0]) != size:
+                img = _fit(img, size)
+            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")
+            container.mux(stream.encode(frame))
+            count += 1
+        if stream is not None:
+            container.mux(stream.encode())
+    return count
+
+
+def _fit(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """An image padded (by at most one pixel) or resized to (width, height)."""
+    w, h = size
+    if 0 <= w - img.shape[1] <= 1 and 0 <= h - img.shape[0] <= 1:
+        return cv2.copyMakeBorder(
+            img, 0, h - img.shape[0], 0, w - img.shape[1], cv2.BORDER_CONSTANT
+        )
+    return cv2.resize(img, size)
 
 
 # Extra topics of an analysed log: what Foxglove shows beside the camera.
@@ -164,20 +229,23 @@ def export_analysed(
     method: str = DEFAULT_METHOD,
     overwrite: bool = False,
     progress: Progress | None = None,
+    limits=None,
 ) -> Path:
     """A copy of the log (frames start..end) with predicted steering and saliency as extra topics.
 
     Camera frames are copied as stored (raw-pixel logs get JPEG, quality 95); the driver's steering
     is kept as 1/m. Extra
     topics: PREDICTED_TOPIC (JSON, 1/m), MASK_TOPIC (mono PNG, 66x200 mask) and SALIENT_TOPIC (the
-    camera frame with the mask lit, JPEG). Corrupt frames are skipped and counted in the metadata.
+    camera frame with the mask lit, JPEG). Corrupt frames are skipped and counted in the metadata;
+    a range whose every frame is corrupt is refused, and the output is never the input.
     """
     from pilotnet.logs.reader import open_recording
     from pilotnet.logs.writer import RecordingWriter
 
     out = Path(out)
+    check_not_input(out, [recording])
     _check_target(out, overwrite)
-    with open_recording(recording) as rec:
+    with open_recording(recording, limits=limits) as rec:
         frames = frame_range(len(rec), start, end)
         roi = recording_roi(rec, Path(recording), model)
         analyzer = Analyzer(model)
@@ -185,7 +253,7 @@ def export_analysed(
             calibration = rec.calibration
         except Exception:
             calibration = None
-        skipped = 0
+        failed: list[PilotNetError] = []
         with RecordingWriter(
             out,
             overwrite=overwrite,
@@ -197,8 +265,8 @@ def export_analysed(
             for k, i in enumerate(frames):
                 try:
                     frame = rec[i]
-                except PilotNetError:
-                    skipped += 1
+                except PilotNetError as e:
+                    failed.append(e)
                     continue
                 a: FrameAnalysis = analyzer.analyse(frame.image, roi, method)
                 t = int(frame.timestamp_ns)
@@ -222,6 +290,11 @@ def export_analysed(
                 )
                 if progress:
                     progress(k + 1, len(frames))
+            if len(failed) == len(frames):
+                raise _all_corrupt(recording, frames, failed)  # the writer drops its temporary
+            skipped = len(failed)
+            if failed:
+                _warn_skipped(recording, failed)
             w.add_metadata(
                 "pilotnet_analysis",
                 {

@@ -10,8 +10,10 @@ pilotnet export analysed LOG [--start --end]  a copy of the log with predicted s
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
+from pilotnet.atomic import check_not_input
 from pilotnet.errors import PilotNetError
 from pilotnet.options import METHODS, UNTRAINED
 
@@ -52,7 +54,36 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="output file (folder for figures); default: a name saying log, frame(s) and method, in the current folder",
     )
     p.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    add_limit_arguments(p)
     p.set_defaults(func=run)
+
+
+def add_limit_arguments(p: argparse.ArgumentParser) -> None:
+    """--max-chunk-mb and --max-image-mp: raise the reader's memory caps for unusual logs."""
+    p.add_argument(
+        "--max-chunk-mb",
+        type=float,
+        default=None,
+        metavar="MB",
+        help="largest decompressed chunk to read, MiB (default 256)",
+    )
+    p.add_argument(
+        "--max-image-mp",
+        type=float,
+        default=None,
+        metavar="MP",
+        help="largest image to decode, mebipixels (default 64)",
+    )
+
+
+def read_limits(args: argparse.Namespace):
+    """The ReadLimits the command line asks for; PilotNetError for a value that is not positive."""
+    from pilotnet.logs.limits import ReadLimits
+
+    try:
+        return ReadLimits.from_megabytes(args.max_chunk_mb, args.max_image_mp)
+    except ValueError as e:
+        raise PilotNetError(f"--max-chunk-mb and --max-image-mp must be positive ({e})") from None
 
 
 def _progress(desc: str):
@@ -73,6 +104,22 @@ def _progress(desc: str):
 
 
 def run(args: argparse.Namespace) -> int:
+    import warnings
+
+    from pilotnet.logs.reader import RecordingWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RecordingWarning)
+        try:
+            return _run(args)
+        finally:
+            # One line each, as the CLI prints errors, not Python's two-line warning format.
+            for w in caught:
+                if issubclass(w.category, RecordingWarning):
+                    print(f"warning: {w.message}", file=sys.stderr)
+
+
+def _run(args: argparse.Namespace) -> int:
     from app import export
     from app.analysis import Analyzer
     from pilotnet.logs.reader import open_recording
@@ -81,11 +128,14 @@ def run(args: argparse.Namespace) -> int:
         raise PilotNetError(f"--method must be one of {', '.join(METHODS)}, not {args.method!r}")
     from pilotnet.model.checkpoint import resolve_model  # torch: only once the command runs
 
+    limits = read_limits(args)
     model, _label = resolve_model(args.model)
     log = Path(args.recording)
     out = Path(args.out) if args.out else None
+    if out is not None:
+        check_not_input(out, [log])
     if args.kind in ("monitor", "figures"):
-        with open_recording(log) as rec:
+        with open_recording(log, limits=limits) as rec:
             export.frame_range(len(rec), args.frame, args.frame)
             roi = export.recording_roi(rec, log, model)
             if args.kind == "monitor":
@@ -111,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
         for p in files.paths:
             print(p)
         return 0
-    with open_recording(log) as rec:
+    with open_recording(log, limits=limits) as rec:
         frames = export.frame_range(len(rec), args.start, args.end)
     if args.kind == "video":
         target = out or Path(export.video_name(log.name, frames[0], frames[-1], args.method))
@@ -125,6 +175,7 @@ def run(args: argparse.Namespace) -> int:
             args.fps,
             args.overwrite,
             _progress("video"),
+            limits=limits,
         )
     else:
         target = out or Path(export.analysed_name(log.name, frames[0], frames[-1], args.method))
@@ -137,6 +188,7 @@ def run(args: argparse.Namespace) -> int:
             args.method,
             args.overwrite,
             _progress("analysed"),
+            limits=limits,
         )
     print(path)
     return 0

@@ -6,6 +6,8 @@ import argparse
 import json
 import warnings
 
+from pilotnet.commands.export import add_limit_arguments, read_limits
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -22,6 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--steering-topic", default=None, help="steering topic (default: found by schema)"
     )
+    add_limit_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -31,7 +34,9 @@ def run(args: argparse.Namespace) -> int:
     with warnings.catch_warnings():
         # Warnings (truncation, ...) are part of the report below, not noise on stderr.
         warnings.simplefilter("ignore", RecordingWarning)
-        with open_recording(args.path, args.camera_topic, args.steering_topic) as rec:
+        with open_recording(
+            args.path, args.camera_topic, args.steering_topic, limits=read_limits(args)
+        ) as rec:
             info = rec.info()
     if args.json:
         print(json.dumps(info, indent=2))

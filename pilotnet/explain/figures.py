@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import io
 import os
+import shutil
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +22,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 from torch import nn
 
-from pilotnet.atomic import write_atomically
+from pilotnet.atomic import temporary_folder_beside, write_atomically
 from pilotnet.errors import PilotNetError
 from pilotnet.explain.shift import (
     DEFAULT_CLASS1_SHARE,
@@ -298,8 +299,31 @@ def report_figures(
         "roi_panels": roi_panels_figure(frame, result),
         "steering_vs_shift": steering_vs_shift_figure(result),
     }
-    paths: list[Path] = []
-    for key, fig in figures.items():
-        paths += save_figure(fig, out_dir / NAMES[key], fmts, overwrite=True)
-    paths.append(write_shift_csv(result, targets[-1], overwrite=True))
-    return ReportFiles(paths, result)
+    return ReportFiles(_write_report_folder(out_dir, figures, fmts, result), result)
+
+
+def _write_report_folder(
+    out_dir: Path, figures: dict[str, Figure], fmts: list[str], result: ShiftTestResult
+) -> list[Path]:
+    """Write the figures and the CSV into a temporary folder beside `out_dir`, then rename it into
+    place (or move its files into an existing `out_dir`): a killed export leaves no half-filled
+    folder under the final name, and the next one removes the temporary."""
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = temporary_folder_beside(out_dir)
+    try:
+        written: list[Path] = []
+        for key, fig in figures.items():
+            written += save_figure(fig, tmp / NAMES[key], fmts, overwrite=True)
+        written.append(
+            write_shift_csv(result, tmp / f"{NAMES['steering_vs_shift']}.csv", overwrite=True)
+        )
+        if not out_dir.exists():
+            os.rename(tmp, out_dir)
+        else:
+            for f in written:
+                os.replace(f, out_dir / f.name)
+            tmp.rmdir()
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return [out_dir / f.name for f in written]

@@ -349,16 +349,20 @@ class Recording:
 
     def _frame_size(self) -> tuple[int, int]:
         if self._size is None:
+            first: CorruptFrameError | None = None
             for i in range(min(len(self), 20)):
                 try:
                     img = self.image(i)
-                except CorruptFrameError:
+                except CorruptFrameError as e:
+                    first = first or e
                     continue
                 self._size = (img.shape[1], img.shape[0])
                 break
             else:
+                reason = str(first).split(" is corrupt: ", 1)[-1] if first else "no frames"
                 raise RecordingError(
-                    f"{self.path}: none of the first frames of {self.camera_topic} decodes"
+                    f"{self.path}: none of the first frames of {self.camera_topic} decodes "
+                    f"(frame {first.index if first else 0}: {reason})"
                 )
         return self._size
 

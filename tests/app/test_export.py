@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import cv2
 import numpy as np
 import pytest
@@ -64,7 +68,10 @@ def test_video_has_one_monitor_frame_per_log_frame(log, model, tmp_path):
 
 def test_analysed_log_carries_predictions_and_masks(log, model, tmp_path):
     """Read back with the project's reader: predicted steering equals the model's, masks are PNG."""
-    out = export.export_analysed(log, tmp_path / "a.mcap", model, 0, 5)
+    from pilotnet.logs.reader import RecordingWarning
+
+    with pytest.warns(RecordingWarning, match=r"1 corrupt frames skipped \(3\)"):
+        out = export.export_analysed(log, tmp_path / "a.mcap", model, 0, 5)
     analyzer = Analyzer(model)
     with open_recording(out) as rec, open_recording(log) as src:
         assert len(rec) == 5, "the corrupt frame 3 is skipped"
@@ -118,3 +125,95 @@ def test_paper_figures_as_bytes(model):
     assert ext == "csv" and rows[0] == "shift_x_px,class1,class2,whole" and len(rows) == 22
     with pytest.raises(PilotNetError):
         export.figure_bytes("nope", "png", model, a)
+
+
+def test_video_is_h264_that_browsers_play(log, model, tmp_path):
+    """The MP4 holds H.264 (yuv420p), one frame per log frame at the log's rate, probed with PyAV
+    (mp4v, which browsers do not play, was written before)."""
+    import av
+
+    out = export.export_video(log, tmp_path / "v.mp4", model, 0, 5)
+    with av.open(str(out)) as c:
+        v = c.streams.video[0]
+        assert v.codec_context.name == "h264" and v.codec_context.pix_fmt == "yuv420p"
+        decoded = [f.to_ndarray(format="rgb24") for f in c.decode(v)]
+        assert float(v.average_rate) == pytest.approx(25.0)
+    assert len(decoded) == 6 and decoded[0].shape[1] == 960
+
+
+def test_a_log_whose_every_frame_is_corrupt_exports_nothing(model, tmp_path):
+    """Every frame corrupt: video and analysed exports fail with one PilotNetError naming the log
+    and the range; no output, no temporary (a 0-frame log was written, exit 0, before)."""
+    bad = write_drive(tmp_path / "bad.mcap", 3, corrupt={0, 1, 2})
+    with pytest.raises(PilotNetError, match=r"bad.mcap: every frame of 0..2 is corrupt"):
+        export.export_analysed(bad, tmp_path / "a.mcap", model)
+    with pytest.raises(PilotNetError, match=r"every frame of 0..2 is corrupt"):
+        export.export_video(bad, tmp_path / "v.mp4", model)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.mcap"]
+
+
+def test_an_export_never_replaces_its_input(log, model, tmp_path):
+    """`--out` naming the input log (by its name, a relative path, or a hard link), even with
+    overwrite: refused before anything is written; the log keeps every byte."""
+    before = log.read_bytes()
+    link = tmp_path / "link.mcap"
+    os.link(log, link)
+    for target in (log, link, tmp_path / "." / "drive.mcap"):
+        with pytest.raises(PilotNetError, match="never replaces an input"):
+            export.export_analysed(log, target, model, overwrite=True)
+        with pytest.raises(PilotNetError, match="never replaces an input"):
+            export.export_video(log, target, model, overwrite=True)
+    assert log.read_bytes() == before
+    from pilotnet.cli import main
+
+    for kind in ("analysed", "video", "monitor", "figures"):
+        args = ["export", kind, str(log), "--out", str(log), "--overwrite", "--model", "untrained"]
+        assert main(args) == 1
+    assert log.read_bytes() == before
+
+
+def test_a_killed_export_leaves_a_temporary_the_next_export_removes(log, model, tmp_path):
+    """A video export killed outright leaves `.name.PID-XXXXXXXX.tmp.mp4`; the next export to the
+    same name removes it (killed exports once left 23 MB behind)."""
+    out = tmp_path / "v.mp4"
+    pid = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    )
+    left = tmp_path / f".v.mp4.{int(pid.stdout)}-abcd1234.tmp.mp4"
+    left.write_bytes(b"\0" * 1000)
+    export.export_video(log, out, model, 0, 1)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["drive.mcap", "v.mp4"]
+
+
+def test_figures_are_written_to_a_temporary_folder_and_renamed(model, tmp_path, monkeypatch):
+    """A figures export failing half-way leaves no folder under the final name (and no
+    temporary); a stale temporary folder of a killed export is removed by the next one."""
+    from app_helpers import road_frames
+
+    from pilotnet.explain import figures
+
+    frame = road_frames(1)[0]
+    folder = tmp_path / "figs"
+    calls = []
+    real = figures.save_figure
+
+    def fail_third(*a, **kw):
+        calls.append(1)
+        if len(calls) == 3:
+            raise OSError("disk full")
+        return real(*a, **kw)
+
+    monkeypatch.setattr(figures, "save_figure", fail_third)
+    with pytest.raises(OSError, match="disk full"):
+        figures.report_figures(model, frame, folder, Roi(), formats="png", shifts=[0, 10])
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.setattr(figures, "save_figure", real)
+    pid = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    )
+    stale = tmp_path / f".figs.{int(pid.stdout)}-abcd1234.tmp"
+    stale.mkdir()
+    (stale / "fig3_mask_creation.png").write_bytes(b"half")
+    files = figures.report_figures(model, frame, folder, Roi(), formats="png", shifts=[0, 10])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["figs"]
+    assert sorted(p.name for p in folder.iterdir()) == sorted(p.name for p in files.paths)

@@ -90,3 +90,29 @@ def test_the_command_line_is_built_without_loading_torch():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_image_and_chunk_limits_are_flags_and_a_refusal_names_the_frame(tmp_path, capsys):
+    """`--max-image-mp` below the log's 32x24 frames: one line naming the frame and the limit,
+    exit 1; the default reads it; a limit that is not positive is one line too."""
+    p = tmp_path / "r.mcap"
+    write_ros2(p, n=3)
+    assert main(["info", str(p), "--max-image-mp", "0.0001"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "r.mcap" in err and "frame 0" in err and "32x24" in err and "--max-image-mp" in err
+    assert main(["info", str(p), "--max-chunk-mb", "64", "--max-image-mp", "100"]) == 0
+    capsys.readouterr()
+    assert main(["info", str(p), "--max-chunk-mb", "0"]) == 1
+    assert "must be positive" in capsys.readouterr().err
+
+
+def test_info_reports_damage_as_warnings(tmp_path, capsys):
+    """A log cut short: info still describes what is there, with the warning in its report."""
+    p = tmp_path / "r.mcap"
+    write_ros2(p, n=60, chunk_size=3000)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
+    assert main(["info", str(cut)]) == 0
+    out = capsys.readouterr().out
+    assert "warning" in out and "truncated" in out

@@ -181,6 +181,7 @@ def test_a_jpeg_whose_header_claims_20000x20000_is_refused_before_decoding(tmp_p
         "from pilotnet.logs.reader import open_recording, CorruptFrameError\n"
         "warnings.simplefilter('ignore')\n"
         "rec = open_recording(sys.argv[1])\n"
+        "print('rss', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)\n"
         "for i in range(len(rec)):\n"
         "    try:\n"
         "        rec[i]; print(i, 'ok')\n"
@@ -197,9 +198,10 @@ def test_a_jpeg_whose_header_claims_20000x20000_is_refused_before_decoding(tmp_p
     )
     assert out.returncode == 0, out.stderr
     lines = out.stdout.splitlines()
-    assert lines[0] == "0 ok" and lines[2] == "2 ok"
-    assert "frame 1 " in lines[1] and "20000x20000" in lines[1] and "limit" in lines[1]
-    assert int(lines[-1].split()[1]) < 600e6
+    assert lines[1] == "0 ok" and lines[3] == "2 ok"
+    assert "frame 1 " in lines[2] and "20000x20000" in lines[2] and "limit" in lines[2]
+    added = int(lines[-1].split()[1]) - int(lines[0].split()[1])
+    assert added < 200e6, f"reading the frames added {added / 1e6:.0f} MB"
 
 
 def test_image_limit_is_a_setting(tmp_path):

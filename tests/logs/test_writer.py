@@ -3,8 +3,14 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +19,7 @@ from mcap_dialects import jpeg, pattern
 from mcap_protobuf.decoder import DecoderFactory
 
 from pilotnet import RecordingError, RecordingWriter, Roi, open_recording
+from pilotnet.atomic import STALE_AFTER_S, clean_stale_temporaries
 from pilotnet.logs.reader import RecordingWarning
 from pilotnet.logs.vehicle import CameraCalibration, Vehicle
 from pilotnet.logs.writer import steering_schema
@@ -175,3 +182,65 @@ def test_bad_frames_are_refused(tmp_path):
         w.add_frame(0, pattern(0))
         with pytest.raises(ValueError, match="size changed"):
             w.add_frame(1, np.zeros((10, 10, 3), np.uint8))
+
+
+def _dead_pid() -> int:
+    """The id of a process that has exited (and been waited for)."""
+    proc = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    )
+    return int(proc.stdout)
+
+
+def test_a_writer_killed_outright_leaves_a_temporary_the_next_one_removes(tmp_path):
+    """A recording process killed with SIGKILL leaves its `.name.PID-XXXXXXXX.tmp` beside the
+    target (nothing under the target's name); the next writer there removes it, while the
+    temporary of a writer still alive and other hidden files stay."""
+    p = tmp_path / "drive.mcap"
+    code = (
+        "import sys, time\n"
+        "from mcap_dialects import pattern\n"
+        "from pilotnet.logs.writer import RecordingWriter\n"
+        "w = RecordingWriter(sys.argv[1], chunk_size=3000)\n"
+        "for i in range(40):\n"
+        "    w.add_frame(i * 10**8, pattern(i))\n"
+        "w._file.flush(); print('written', flush=True); time.sleep(60)\n"
+    )
+    root = Path(__file__).resolve().parents[2]
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, str(p)],
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": f"{root}:{root / 'tests'}"},
+    )
+    assert proc.stdout.readline().strip() == "written"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    left = [q.name for q in tmp_path.iterdir()]
+    assert len(left) == 1 and left[0].startswith(f".drive.mcap.{proc.pid}-") and not p.exists()
+    alive = tmp_path / f".drive.mcap.{os.getppid()}-abcdefgh.tmp"
+    alive.write_bytes(b"a writer still at work")
+    other = tmp_path / ".drive.mcap.notes"
+    other.write_text("the user's")
+    with RecordingWriter(p) as w:
+        w.add_frame(0, pattern(0))
+    assert sorted(q.name for q in tmp_path.iterdir()) == sorted(
+        ["drive.mcap", alive.name, other.name]
+    )
+
+
+def test_stale_temporaries_go_by_dead_writer_or_by_age(tmp_path):
+    """A temporary whose writer's process is gone goes at once; one without a process id in its
+    name (older versions) goes once older than STALE_AFTER_S; others stay."""
+    target = tmp_path / "v.mp4"
+    dead = tmp_path / f".v.mp4.{_dead_pid()}-k2j4h5g6.tmp.mp4"
+    unnamed_old = tmp_path / ".v.mp4.ab12cd34.tmp"
+    unnamed_new = tmp_path / ".v.mp4.zz12cd34.tmp"
+    other_target = tmp_path / f".w.mp4.{_dead_pid()}-k2j4h5g6.tmp"
+    for f in (dead, unnamed_old, unnamed_new, other_target):
+        f.write_bytes(b"x")
+    old = time.time() - STALE_AFTER_S - 60
+    os.utime(unnamed_old, (old, old))
+    removed = clean_stale_temporaries(target)
+    assert sorted(removed) == sorted([dead, unnamed_old])
+    assert unnamed_new.exists() and other_target.exists()
