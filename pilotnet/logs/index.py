@@ -52,6 +52,10 @@ _FOOTER_SIZE = 9 + 8 + 8 + 4  # opcode, length, summary start, summary offsets s
 _MAX_TIME_NS = 2**63 - 1  # log times are uint64; past int64 they are damage, not dates
 
 
+def _reason(e: BaseException) -> str:
+    return str(e).splitlines()[0][:120] if str(e) else type(e).__name__
+
+
 def _limit_text(cap: int) -> str:
     return f"{cap / MIB:g} MiB; raise max_chunk_bytes or --max-chunk-mb"
 
@@ -453,19 +457,23 @@ class McapIndex:
         checked = self._check_summary_bytes()
         with os.fdopen(os.dup(self._fd), "rb") as f:
             try:
-                reader = SeekingReader(f, record_size_limit=self._record_limit())
-                header = reader.get_header()
+                header = SeekingReader(f, record_size_limit=self._record_limit()).get_header()
                 self.profile, self.library = header.profile, header.library
-            except Exception:  # a damaged header still leaves records to scan
-                return None
+            except Exception:  # a damaged header still leaves the summary and the records
+                self.notes.append("the header record is damaged (profile and library unknown)")
             if not checked:
                 return None
             try:
+                f.seek(0)
+                reader = SeekingReader(f, record_size_limit=self._record_limit())
                 summary = reader.get_summary()
                 for m in reader.iter_metadata():
                     self._add_metadata(m)
-            except Exception:
+            except Exception as e:
                 self.metadata = {}
+                self._warn(
+                    f"summary section does not parse ({_reason(e)}): indexed by a scan instead"
+                )
                 return None
         return summary
 
@@ -709,6 +717,12 @@ class McapIndex:
         topics = builder.build(self.channels, self.schemas)
         if data_crc is None:
             self.truncated = True
+        elif self._footer() is None:
+            # A complete data section always has a summary and footer after it.
+            self._warn(
+                "the file is damaged after its data section (no valid footer): its records were "
+                "found by a scan, which cannot tell whether any are missing"
+            )
         elif data_crc == 0 and top_rows:
             self._warn(
                 f"{sum(map(len, top_rows.values()))} messages lie outside chunks with no CRC to "

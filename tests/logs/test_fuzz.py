@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 
 SEED = 18
-CASES_PER_SOURCE = 8
+CASES_PER_SOURCE = 8  # one mutation each
+MIXED_PER_SOURCE = 3  # two or three mutations each
 CASE_SECONDS = 10
 MEMORY_LIMIT_BYTES = 1.5e9
 ROOT = Path(__file__).resolve().parents[2]
@@ -93,24 +94,43 @@ def records(data: bytes, start: int = 8) -> list[tuple[int, int]]:
     return out
 
 
+def inner_records(data: bytes, recs: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """The records inside uncompressed chunks (messages, channels, schemas), as (offset, length)."""
+    out = []
+    for pos, n in recs:
+        if data[pos] != 0x06:  # Chunk
+            continue
+        (clen,) = struct.unpack_from("<I", data, pos + 9 + 28)
+        if clen:
+            continue  # compressed: its records are not in the file's bytes
+        start = pos + 9 + 32 + 8
+        out += [(start + p, k) for p, k in records(data[start : pos + n], 0)]
+    return out
+
+
 def mutate(data: bytes, kind: str, rng: random.Random) -> bytes:
-    """One seeded mutation of a file's bytes."""
+    """One seeded mutation of a file's bytes; length fields are those of top-level records and
+    of the records inside uncompressed chunks."""
     b = bytearray(data)
     recs = records(data)
+    if len(b) < 24:  # cut to almost nothing by an earlier mutation
+        return bytes(b)
     if kind == "bitflip":
         for _ in range(rng.randint(1, 6)):
             pos = rng.randrange(8, len(b))
             b[pos] ^= 1 << rng.randrange(8)
     elif kind == "truncate":
-        b = b[: rng.randrange(8, len(b))]
-    elif kind == "length":
-        pos, _ = rng.choice(recs)
+        b = b[: rng.randrange(8, max(9, len(b)))]
+    elif kind == "length" and recs:
+        pos, _ = rng.choice(recs + inner_records(data, recs))
         value = rng.choice([0, 1, 2**64 - 1, 2**63, 2**31, rng.randrange(2**32)])
         b[pos + 1 : pos + 9] = struct.pack("<Q", value)
     elif kind == "field":
         pos = rng.randrange(8, len(b) - 8)
         b[pos : pos + rng.choice([4, 8])] = b"\xff" * 8 if rng.random() < 0.5 else b"\x7f" * 8
         b = b[: len(data)]
+    elif not recs:  # damaged beyond its first record already
+        b[rng.randrange(8, len(b))] ^= 0xFF
     elif kind == "duplicate":
         pos, n = rng.choice(recs)
         b[pos + n : pos + n] = b[pos : pos + n]
@@ -218,11 +238,18 @@ def test_damaged_logs_give_intact_frames_a_warning_or_one_clean_error(tmp_path):
     cases = []
     for src in sources:
         data = src.read_bytes()
-        for k in range(CASES_PER_SOURCE):
-            kind = MUTATIONS[k % len(MUTATIONS)]
-            bad = tmp_path / f"{src.stem}_{k}_{kind}.mcap"
-            bad.write_bytes(mutate(data, kind, rng))
-            cases.append({"source": str(src), "path": str(bad), "kind": kind})
+        for k in range(CASES_PER_SOURCE + MIXED_PER_SOURCE):
+            kinds = (
+                [MUTATIONS[k % len(MUTATIONS)]]
+                if k < CASES_PER_SOURCE
+                else [rng.choice(MUTATIONS) for _ in range(rng.randint(2, 3))]
+            )
+            bad = tmp_path / f"{src.stem}_{k}_{'+'.join(kinds)}.mcap"
+            damaged = data
+            for kind in kinds:
+                damaged = mutate(damaged, kind, rng)
+            bad.write_bytes(damaged)
+            cases.append({"source": str(src), "path": str(bad), "kind": "+".join(kinds)})
     assert len(cases) >= 50
     plan = tmp_path / "plan.json"
     plan.write_text(json.dumps({"sources": [str(s) for s in sources], "cases": cases}))
