@@ -6,6 +6,7 @@ import argparse
 import importlib
 import sys
 
+from pilotnet.commands.args import OneLineParser, os_error_line
 from pilotnet.errors import PilotNetError
 
 # Each module in pilotnet/commands/ has `register(subparsers)`, which adds its subcommand and sets
@@ -24,7 +25,7 @@ COMMAND_MODULES = [
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="pilotnet",
         description="PilotNet steering network and VisualBackProp: explain what it looks at.",
     )
@@ -45,6 +46,10 @@ def main(argv: list[str] | None = None) -> int:
     except PilotNetError as e:
         # User-facing errors are one line naming the file and the problem; no traceback.
         print(f"pilotnet {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except OSError as e:
+        # A folder that cannot be written, a full disk: the file and the reason, no traceback.
+        print(f"pilotnet {args.command}: error: {os_error_line(e)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"pilotnet {args.command}: interrupted", file=sys.stderr)

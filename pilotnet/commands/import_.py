@@ -5,7 +5,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from pilotnet.commands.args import check_output_file, int_range, positive_float
 from pilotnet.errors import RecordingError
+
+MAX_ROWS = 100_000_000  # --limit
+MAX_FPS = 1000.0
+MAX_WIDTH = 16384
 
 
 def _default_out(src: str) -> Path:
@@ -32,7 +37,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     u.add_argument(
         "--no-side-cameras", action="store_true", help="leave out the left and right cameras"
     )
-    u.add_argument("--limit", type=int, default=None, help="import the first N rows only")
+    u.add_argument(
+        "--limit", type=int_range(1, MAX_ROWS), default=None, help="import the first N rows only"
+    )
     common(u)
 
     def steering_csv(q: argparse.ArgumentParser) -> None:
@@ -55,12 +62,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     v = kinds.add_parser("video", help="a video file (mp4, ...) with an optional steering CSV")
     v.add_argument("video")
     steering_csv(v)
-    v.add_argument("--fps", type=float, default=None, help="frame rate (default: the video's)")
     v.add_argument(
-        "--max-width", type=int, default=None, help="downscale wider frames to this width"
+        "--fps",
+        type=positive_float(MAX_FPS),
+        default=None,
+        help="frame rate (default: the video's)",
     )
     v.add_argument(
-        "--quality", type=int, default=90, help="JPEG quality of the frames (default 90)"
+        "--max-width",
+        type=int_range(16, MAX_WIDTH),
+        default=None,
+        help="downscale wider frames to this width",
+    )
+    v.add_argument(
+        "--quality",
+        type=int_range(1, 100),
+        default=90,
+        help="JPEG quality of the frames (default 90)",
     )
     v.add_argument(
         "--roi", default=None, help="region of interest to store, 'left,top,width,height' fractions"
@@ -73,10 +91,32 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     i = kinds.add_parser("images", help="a folder of images in name order")
     i.add_argument("folder")
-    i.add_argument("--fps", type=float, default=10.0, help="frames per second (default 10)")
+    i.add_argument(
+        "--fps",
+        type=positive_float(MAX_FPS),
+        default=10.0,
+        help="frames per second (default 10)",
+    )
     steering_csv(i)
     common(i)
     p.set_defaults(func=run)
+
+
+def _inputs(args: argparse.Namespace) -> list[Path]:
+    """The files an import reads: an output must never replace one of them."""
+    from pilotnet.logs.importers import image_files
+
+    named = [getattr(args, k, None) for k in ("video", "csv", "license")]
+    files = [Path(p) for p in named if p]
+    folder = Path(args.folder) if getattr(args, "folder", None) else None
+    if folder is not None and folder.is_dir():
+        if args.kind == "udacity":
+            files.append(folder / "driving_log.csv")
+            if (folder / "IMG").is_dir():
+                files += image_files(folder / "IMG")
+        else:
+            files += image_files(folder)
+    return files
 
 
 def run(args: argparse.Namespace) -> int:
@@ -85,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
 
     src = getattr(args, "folder", None) or args.video
     out = Path(args.out) if args.out else _default_out(src)
+    check_output_file(out, args.overwrite, _inputs(args))
     if args.kind == "udacity":
         report = importers.import_udacity(
             args.folder,

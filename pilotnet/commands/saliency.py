@@ -8,6 +8,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from pilotnet.commands.args import (
+    check_output_folder,
+    figure_formats,
+    fraction,
+    int_range,
+)
 from pilotnet.errors import PilotNetError
 from pilotnet.options import (
     AXES,
@@ -18,6 +24,17 @@ from pilotnet.options import (
     UNTRAINED,
     UNTRAINED_SEED,
 )
+
+# Bounds of the shift test's arguments: every shift is 3 images through the model in one batch,
+# and the dilation's kernel grows with its square.
+MAX_SHIFT_PX = 400
+MAX_DILATION_PX = 200
+
+
+def roi_argument(roi, width: int, height: int) -> str:
+    """The ROI in frame pixels as `--roi` takes it: 'left,top,width,height px'."""
+    x0, y0, x1, y1 = roi.pixels(width, height)
+    return f"{x0},{y0},{x1 - x0},{y1 - y0} px (left,top,width,height, as --roi takes it)"
 
 
 def register(subparsers) -> None:
@@ -48,17 +65,36 @@ def register(subparsers) -> None:
         "--out", type=Path, default=None, help="output folder (default: saliency-IMAGESTEM)"
     )
     p.add_argument("--method", choices=METHODS, default="visualbackprop", help="saliency method")
-    p.add_argument("--format", default="png,svg,pdf", help="figure formats, comma-separated")
+    p.add_argument(
+        "--format",
+        "--formats",
+        type=figure_formats,
+        default="png,svg,pdf",
+        help="figure formats, comma-separated: some of png, svg, pdf (default: all three)",
+    )
     p.add_argument("--fill", choices=FILLS, default="inpaint", help="what fills uncovered pixels")
     p.add_argument("--axis", choices=AXES, default="x", help="shift direction")
-    p.add_argument("--max-shift", type=int, default=40, help="largest shift in frame pixels")
-    p.add_argument("--step", type=int, default=4, help="shift step in frame pixels")
     p.add_argument(
-        "--dilation", type=int, default=DEFAULT_DILATION_PX, help="Class 1 dilation in frame pixels"
+        "--max-shift",
+        type=int_range(0, MAX_SHIFT_PX),
+        default=40,
+        help=f"largest shift in frame pixels, at most {MAX_SHIFT_PX} (default 40)",
+    )
+    p.add_argument(
+        "--step",
+        type=int_range(1, MAX_SHIFT_PX),
+        default=4,
+        help="shift step in frame pixels (default 4)",
+    )
+    p.add_argument(
+        "--dilation",
+        type=int_range(0, MAX_DILATION_PX),
+        default=DEFAULT_DILATION_PX,
+        help=f"Class 1 dilation in frame pixels, at most {MAX_DILATION_PX}",
     )
     p.add_argument(
         "--class1-share",
-        type=float,
+        type=fraction,
         default=DEFAULT_CLASS1_SHARE,
         help="share of the ROI that Class 1 covers after dilation; sets the mask threshold "
         f"(default {DEFAULT_CLASS1_SHARE})",
@@ -96,20 +132,12 @@ def run(args: argparse.Namespace) -> int:
             roi = Roi.parse(args.roi, w, h)
         except ValueError as e:
             raise PilotNetError(f"{args.image}: --roi {args.roi}: {e}") from None
-    if args.max_shift < 0 or args.step < 1:
-        raise PilotNetError(f"{args.image}: --max-shift must be >= 0 and --step >= 1")
-    if not 0 < args.class1_share < 1:
-        raise PilotNetError(f"{args.image}: --class1-share must be between 0 and 1")
-    from pilotnet.explain.figures import (  # matplotlib only when needed
-        parse_formats,
-        report_figures,
-    )
+    from pilotnet.explain.figures import report_figures  # matplotlib only when needed
 
-    try:
-        formats = parse_formats(args.format)
-    except ValueError as e:
-        raise PilotNetError(f"{args.image}: --format: {e}") from None
+    # argparse leaves a default string as it is; a given --format is already a checked list
+    formats = figure_formats(args.format) if isinstance(args.format, str) else args.format
     out = args.out if args.out is not None else Path(f"saliency-{args.image.stem}")
+    check_output_folder(out)
     shifts = range(-args.max_shift, args.max_shift + 1, args.step)
     report = report_figures(
         model,
@@ -131,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
         if args.model == UNTRAINED
         else (args.model or "shipped model")
     )
-    print(f"{args.image} ({w}x{h}), model: {name}, ROI {r.roi.pixels(w, h)} px")
+    print(f"{args.image} ({w}x{h}), model: {name}, ROI {roi_argument(r.roi, w, h)}")
     print(f"steering output: {r.output:+.6g} 1/m")
     print(
         f"shift test ({r.method}, {len(r.shifts)} shifts along {r.axis}, fill {r.fill}): "

@@ -6,7 +6,21 @@ import argparse
 from pathlib import Path
 
 from pilotnet.atomic import write_atomically
+from pilotnet.commands.args import (
+    check_output_file,
+    int_range,
+    nonnegative_float,
+    positive_float,
+    seed,
+    signed_float,
+)
 from pilotnet.errors import PilotNetError
+
+# pilotnet.sim.record's MAX_SECONDS and MAX_FPS (a test checks they agree); written here too so
+# that `pilotnet --help` does not import the renderer.
+MAX_SECONDS = 3600.0
+MAX_FPS = 120.0
+MAX_S_M = 20_000.0  # metres along the road that `sim frame` builds a world for
 
 
 def register(subparsers) -> None:
@@ -16,13 +30,24 @@ def register(subparsers) -> None:
     sub = p.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
     rec = sub.add_parser("record", help="drive a scenario and write an MCAP recording")
     rec.add_argument("--scenario", required=True, help="a name from `pilotnet sim list`")
-    rec.add_argument("--seconds", type=float, default=20.0, help="length of the drive (default 20)")
-    rec.add_argument("--seed", type=int, default=0, help="world and driver seed (default 0)")
     rec.add_argument(
-        "--fps", type=float, default=20.0, help="camera frames per second (default 20)"
+        "--seconds",
+        type=positive_float(MAX_SECONDS, "s"),
+        default=20.0,
+        help=f"length of the drive, at most {MAX_SECONDS:g} (default 20)",
+    )
+    rec.add_argument("--seed", type=seed, default=0, help="world and driver seed (default 0)")
+    rec.add_argument(
+        "--fps",
+        type=positive_float(MAX_FPS),
+        default=20.0,
+        help=f"camera frames per second, at most {MAX_FPS:g} (default 20)",
     )
     rec.add_argument(
-        "--jpeg-quality", type=int, default=90, help="camera JPEG quality (default 90)"
+        "--jpeg-quality",
+        type=int_range(1, 100),
+        default=90,
+        help="camera JPEG quality (default 90)",
     )
     rec.add_argument("--out", required=True, type=Path, help="output .mcap file")
     rec.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
@@ -31,10 +56,22 @@ def register(subparsers) -> None:
     ls.set_defaults(func=_list)
     fr = sub.add_parser("frame", help="render one frame (and its labels) of a scenario to PNG")
     fr.add_argument("--scenario", required=True)
-    fr.add_argument("--seed", type=int, default=0)
-    fr.add_argument("--s", type=float, default=80.0, help="metres along the road (default 80)")
-    fr.add_argument("--offset", type=float, default=0.0, help="metres left of the lane centre")
-    fr.add_argument("--yaw", type=float, default=0.0, help="radians left of the road direction")
+    fr.add_argument("--seed", type=seed, default=0)
+    fr.add_argument(
+        "--s",
+        type=nonnegative_float(MAX_S_M, "m"),
+        default=80.0,
+        help=f"metres along the road, at most {MAX_S_M:g} (default 80)",
+    )
+    fr.add_argument(
+        "--offset", type=signed_float(20.0, "m"), default=0.0, help="metres left of the lane centre"
+    )
+    fr.add_argument(
+        "--yaw",
+        type=signed_float(1.5, "rad"),
+        default=0.0,
+        help="radians left of the road direction",
+    )
     fr.add_argument("--out", required=True, type=Path, help="PNG; labels go to NAME.labels.png")
     fr.add_argument("--overwrite", action="store_true")
     fr.set_defaults(func=_frame)
@@ -44,8 +81,7 @@ def register(subparsers) -> None:
 def _record(args: argparse.Namespace) -> int:
     from pilotnet.sim.record import record
 
-    if args.out.exists() and not args.overwrite:
-        raise PilotNetError(f"{args.out}: already exists (pass --overwrite to replace it)")
+    check_output_file(args.out, args.overwrite)
     path = record(
         args.scenario,
         args.seconds,
@@ -79,10 +115,7 @@ def _frame(args: argparse.Namespace) -> int:
     out: Path = args.out
     lab_out = out.with_suffix(".labels.png")
     for p in (out, lab_out):
-        if p.exists() and not args.overwrite:
-            raise PilotNetError(f"{p}: already exists (pass --overwrite to replace it)")
-    if not out.parent.is_dir():
-        raise PilotNetError(f"{out}: folder {out.parent} does not exist")
+        check_output_file(p, args.overwrite)
     world = make_world(args.scenario, args.seed, args.s + 400.0)
     res = Renderer(world).render(world.pose(args.s, args.offset, args.yaw), args.s, 0.0)
     for path, img in ((out, res.image), (lab_out, colorize(res.labels))):

@@ -8,8 +8,26 @@ import sys
 import time
 from pathlib import Path
 
+from pilotnet.commands.args import (
+    check_output_folder,
+    fraction,
+    int_range,
+    nonnegative_float,
+    positive_float,
+    seed,
+    signed_float,
+)
 from pilotnet.errors import PilotNetError
 from pilotnet.model.roi import Roi
+
+# Bounds of the numbers `train` takes: each keeps one run's memory and time finite (the samples of
+# every view are held in memory, a batch is one tensor) and the loss well defined.
+MAX_STEPS = 10_000_000
+MAX_BATCH = 4096
+MAX_VIEWS = 16  # --augment: shifted views per frame
+MAX_FPS = 100.0
+AUTO_SEGMENTS = 5  # one recording: cut into at least this many stretches for the validation split
+AUTO_SEGMENT_MAX_S = 30.0
 
 
 def register(subparsers) -> None:
@@ -20,21 +38,42 @@ def register(subparsers) -> None:
             "Train PilotNet on drive logs: frames sampled at 10 fps, curves over-sampled, random "
             "shifts and rotations by the flat-ground viewpoint transform with the label corrected "
             "to return to the lane centre in 2 s, side cameras as fixed shifts, validation split by "
-            "recording. Writes OUT/checkpoint.pt (resumable), OUT/model.pt, OUT/losses.csv and "
-            "OUT/losses.png. With --ship: generate road-world drives and train the shipped model."
+            "recording. A single recording (without --val) is split by time instead: into "
+            f"stretches of --segment-s seconds (default: {AUTO_SEGMENT_MAX_S:g} s, shorter for "
+            f"a log under {AUTO_SEGMENTS * AUTO_SEGMENT_MAX_S:g} s so that it makes "
+            f"{AUTO_SEGMENTS}), whole stretches held out. Writes OUT/checkpoint.pt (resumable), "
+            "OUT/model.pt, OUT/losses.csv and OUT/losses.png. With --ship: generate road-world "
+            "drives and train the shipped model into OUT (OUT/pilotnet.pt); the package's own "
+            "weights change only with --replace-shipped."
         ),
     )
     p.add_argument("recordings", nargs="*", type=Path, help="MCAP drive logs or folders of them")
     p.add_argument("--out", type=Path, default=None, help="output folder (default: runs/train)")
     p.add_argument("--ship", action="store_true", help="rebuild the shipped model from nothing")
-    p.add_argument("--steps", type=int, default=None, help="optimizer steps (default 3000)")
-    p.add_argument("--batch-size", type=int, default=64)
-    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (cosine-decayed)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--replace-shipped",
+        action="store_true",
+        help="with --ship: also replace the package's pilotnet/weights/pilotnet.pt, keeping the "
+        "old file beside it as pilotnet.pt.bak-<UTC time>",
+    )
+    p.add_argument(
+        "--steps",
+        type=int_range(1, MAX_STEPS),
+        default=None,
+        help="optimizer steps (default 3000)",
+    )
+    p.add_argument("--batch-size", type=int_range(1, MAX_BATCH), default=64)
+    p.add_argument(
+        "--lr",
+        type=positive_float(1.0),
+        default=1e-3,
+        help="Adam learning rate (cosine-decayed)",
+    )
+    p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--mirror", action="store_true", help="also train on mirrored frames")
     p.add_argument(
         "--activation-l1",
-        type=float,
+        type=nonnegative_float(100.0),
         default=0.0,
         metavar="W",
         help="penalise the mean conv activation with weight W (the shipped model: 0.2); "
@@ -42,21 +81,62 @@ def register(subparsers) -> None:
         "depends on the data: too strong silences layers (a warning says so)",
     )
     p.add_argument("--val", type=Path, nargs="*", default=None, help="validation recordings")
-    p.add_argument("--val-fraction", type=float, default=0.2, help="recordings held out")
+    p.add_argument(
+        "--val-fraction",
+        type=fraction,
+        default=0.2,
+        help="share of the recordings (or stretches) held out (default 0.2)",
+    )
     p.add_argument(
         "--segment-s",
-        type=float,
+        type=positive_float(86_400.0, "s"),
         default=None,
-        help="split each log into segments of this many seconds for the validation split "
-        "(default: 30 s when only one recording is given)",
+        help="split each log into stretches of this many seconds for the validation split "
+        f"(default with one recording: {AUTO_SEGMENT_MAX_S:g} s, or its length / "
+        f"{AUTO_SEGMENTS} if shorter)",
     )
-    p.add_argument("--fps", type=float, default=10.0, help="frames per second sampled from logs")
-    p.add_argument("--augment", type=int, default=2, help="shifted/rotated views per frame")
-    p.add_argument("--max-shift", type=float, default=1.0, help="largest lateral shift (m)")
-    p.add_argument("--max-yaw-deg", type=float, default=6.0, help="largest rotation (degrees)")
-    p.add_argument("--camera-height", type=float, default=None, help="camera above road (m)")
-    p.add_argument("--camera-pitch-deg", type=float, default=None, help="camera pitch, down +")
-    p.add_argument("--speed", type=float, default=10.0, help="speed (m/s) where logs have none")
+    p.add_argument(
+        "--fps",
+        type=positive_float(MAX_FPS),
+        default=10.0,
+        help="frames per second sampled from logs",
+    )
+    p.add_argument(
+        "--augment",
+        type=int_range(0, MAX_VIEWS),
+        default=2,
+        help="shifted/rotated views per frame",
+    )
+    p.add_argument(
+        "--max-shift",
+        type=nonnegative_float(5.0, "m"),
+        default=1.0,
+        help="largest lateral shift (m)",
+    )
+    p.add_argument(
+        "--max-yaw-deg",
+        type=nonnegative_float(45.0, "degrees"),
+        default=6.0,
+        help="largest rotation (degrees)",
+    )
+    p.add_argument(
+        "--camera-height",
+        type=positive_float(20.0, "m"),
+        default=None,
+        help="camera above road (m)",
+    )
+    p.add_argument(
+        "--camera-pitch-deg",
+        type=signed_float(80.0, "degrees"),
+        default=None,
+        help="camera pitch, down +",
+    )
+    p.add_argument(
+        "--speed",
+        type=positive_float(100.0, "m/s"),
+        default=10.0,
+        help="speed (m/s) where logs have none",
+    )
     p.add_argument(
         "--side-camera",
         action="append",
@@ -107,12 +187,9 @@ def run(args: argparse.Namespace) -> int:
     from pilotnet.training import train as training
 
     if args.ship:
-        if args.recordings:
-            raise PilotNetError("--ship builds its own drives; give no recordings")
-        from pilotnet.training.shipped import rebuild_shipped
-
-        rebuild_shipped(out=args.out, steps=args.steps, seed=args.seed, progress=not args.quiet)
-        return 0
+        return _ship(args)
+    if args.replace_shipped:
+        raise PilotNetError("--replace-shipped goes with --ship")
     if not args.recordings:
         raise PilotNetError("no recordings given (or pass --ship to rebuild the shipped model)")
     cfg = training.TrainConfig(
@@ -123,11 +200,17 @@ def run(args: argparse.Namespace) -> int:
         mirror=args.mirror,
         activation_l1=args.activation_l1,
     )
-    train_set, val_set, roi, prov = load_training_data(args)
     out = args.out or Path("runs/train")
+    check_output_folder(out)
+    inputs = find_recordings(args.recordings) + (find_recordings(args.val) if args.val else [])
+    for name in ("checkpoint.pt", "model.pt", "losses.csv", "losses.png"):
+        if any(_same_file(out / name, p) for p in inputs):
+            raise PilotNetError(f"{out / name}: is one of the recordings; choose another --out")
+    train_set, val_set, roi, prov = load_training_data(args)
     print(
         f"training on {len(train_set)} samples ({len(set(train_set.groups.tolist()))} groups), "
-        f"validating on {len(val_set)} ({len(set(val_set.groups.tolist()))} groups); ROI {roi}"
+        f"validating on {len(val_set)} ({len(set(val_set.groups.tolist()))} groups); "
+        f"ROI {roi.left:g},{roi.top:g},{roi.width:g},{roi.height:g} (left,top,width,height)"
     )
     t0 = time.monotonic()
     res = training.train(
@@ -156,6 +239,37 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _same_file(a: Path, b: Path) -> bool:
+    import os
+
+    return a.exists() and b.exists() and os.path.samefile(a, b)
+
+
+def _ship(args: argparse.Namespace) -> int:
+    if args.recordings:
+        raise PilotNetError("--ship builds its own drives; give no recordings")
+    from pilotnet.training.shipped import rebuild_shipped
+
+    out = args.out or Path("runs/ship")
+    check_output_folder(out)
+    rebuild_shipped(
+        out=out,
+        steps=args.steps,
+        seed=args.seed,
+        progress=not args.quiet,
+        replace_shipped=args.replace_shipped,
+    )
+    return 0
+
+
+def auto_segment_s(timestamps_ns) -> float:
+    """Stretch length for the time split of a single recording: AUTO_SEGMENT_MAX_S, or shorter so
+    that the recording makes AUTO_SEGMENTS stretches."""
+    span_s = (int(timestamps_ns[-1]) - int(timestamps_ns[0])) / 1e9 if len(timestamps_ns) else 0.0
+    # a hair over span / N, so that the last frame does not open a stretch of its own
+    return max(min(AUTO_SEGMENT_MAX_S, span_s / AUTO_SEGMENTS * (1 + 1e-6)), 1e-3)
+
+
 def load_training_data(args: argparse.Namespace):
     """(train SampleSet, validation SampleSet, ROI, provenance) from the command's arguments."""
     import math as _math
@@ -167,16 +281,14 @@ def load_training_data(args: argparse.Namespace):
         concat,
         curve_weights,
         recording_samples,
-        split_by_group,
     )
 
     paths = find_recordings(args.recordings)
     val_paths = find_recordings(args.val) if args.val else []
     side = parse_side_cameras(args.side_camera)
     aug = AugmentRange(args.max_shift, _math.radians(args.max_yaw_deg))
-    segment_s = args.segment_s
-    if segment_s is None and len(paths) == 1 and not val_paths:
-        segment_s = 30.0  # one log: hold out whole 30 s stretches rather than random frames
+    # One log: hold out whole stretches of it rather than random frames (neighbours look alike).
+    auto_segments = args.segment_s is None and len(paths) == 1 and not val_paths
     roi = None
     sets = {"train": [], "val": []}
     for kind, group in (("train", paths), ("val", val_paths)):
@@ -192,6 +304,7 @@ def load_training_data(args: argparse.Namespace):
                     None if args.camera_pitch_deg is None else _math.radians(args.camera_pitch_deg)
                 )
                 cam = camera_of(rec, args.camera_height, pitch)
+                segment_s = auto_segment_s(rec.timestamps_ns) if auto_segments else args.segment_s
                 sets[kind].append(
                     recording_samples(
                         rec,
@@ -213,7 +326,7 @@ def load_training_data(args: argparse.Namespace):
     if val_paths:
         train_set, val_set = every, concat(sets["val"])
     else:
-        train_set, val_set = split_by_group(every, args.val_fraction, args.seed)
+        train_set, val_set = _split(every, paths, args)
         # Held-out groups are validated on the frames as recorded, not on augmented views.
         val_set = val_set.recorded_only()
     import torch
@@ -234,3 +347,21 @@ def load_training_data(args: argparse.Namespace):
         "fps": args.fps,
     }
     return train_set, val_set, roi, prov
+
+
+def _split(every, paths: list[Path], args: argparse.Namespace):
+    """(train, validation) by group; a one-line error where there are too few groups."""
+    from pilotnet.training.samples import split_by_group
+
+    n_groups = len(set(every.groups.tolist()))
+    if n_groups < 2:
+        what = (
+            f"{paths[0]}: one recording whose frames with steering all fall in one stretch"
+            if len(paths) == 1
+            else f"{len(paths)} recordings with frames in only one of them"
+        )
+        raise PilotNetError(
+            f"{what}: a validation split needs two; give another recording, --val FILE or a "
+            "shorter --segment-s"
+        )
+    return split_by_group(every, args.val_fraction, args.seed)

@@ -45,6 +45,7 @@ class ImportReport:
     camera_topic: str
     steering_samples: int = 0
     notes: list[str] = field(default_factory=list)
+    more: list[ImportReport] = field(default_factory=list)  # further recordings of one import
 
 
 # --- Udacity simulator -------------------------------------------------------------------------
@@ -88,6 +89,144 @@ def _read_udacity_rows(csv_path: Path) -> list[list[str]]:
     return rows
 
 
+# A forward gap this long between two rows is a new session too (the recorder was stopped).
+UDACITY_SESSION_GAP_S = 600.0
+
+
+def _udacity_paths(folder: Path) -> tuple[Path, Path]:
+    csv_path, img_dir = folder / "driving_log.csv", folder / "IMG"
+    if not csv_path.is_file():
+        raise RecordingError(
+            f"{folder}: no driving_log.csv (a Udacity-simulator folder has driving_log.csv and IMG/)"
+        )
+    if not img_dir.is_dir():
+        raise RecordingError(f"{folder}: no IMG/ folder next to driving_log.csv")
+    return csv_path, img_dir
+
+
+def _udacity_cameras(side_cameras: bool) -> dict[str, str]:
+    cameras = {"center": "/camera/center/image"}
+    if side_cameras:
+        cameras.update(left="/camera/left/image", right="/camera/right/image")
+    return cameras
+
+
+def _udacity_metadata(cameras: dict[str, str]) -> dict:
+    side_info = {"lateral_offset_m": None, "note": UDACITY_SIDE_NOTE}
+    return {
+        "cameras": {
+            topic: {"side": side, **({} if side == "center" else side_info)}
+            for side, topic in cameras.items()
+        },
+        "steering_convention": "positive 1/r turns left (the simulator's command is positive right)",
+        "license": "none stated: evaluation and tests only, never ship this recording",
+    }
+
+
+@dataclass
+class UdacityRow:
+    """One row of driving_log.csv whose centre image exists, with its time."""
+
+    files: list[Path]  # center, left, right
+    t_ns: int
+    command: float
+    throttle: float
+    brake: float
+    speed_mph: float
+
+
+def _udacity_rows(
+    rows: list[list[str]], csv_path: Path, img_dir: Path, fallback_fps: float
+) -> tuple[list[UdacityRow], int]:
+    """(rows whose centre image exists, count of rows without it); times from the file names,
+    `fallback_fps` after the previous row where a name has none."""
+    out: list[UdacityRow] = []
+    missing = 0
+    for k, row in enumerate(rows):
+        names = [_base_name(c) for c in row[:3]]
+        files = [img_dir / n for n in names]
+        if not files[0].is_file():
+            missing += 1
+            continue
+        t = udacity_timestamp_ns(names[0])
+        if t is None:
+            t = out[-1].t_ns + int(1e9 / fallback_fps) if out else 0
+        try:
+            values = [float(v) for v in row[3:7]]
+        except ValueError:
+            raise RecordingError(f"{csv_path}: line {k + 1} is not numeric") from None
+        out.append(UdacityRow(files, t, *values))
+    return out, missing
+
+
+def udacity_sessions(times_ns: list[int], gap_s: float = UDACITY_SESSION_GAP_S) -> list[range]:
+    """Row ranges of the sessions in one log: a new session where time runs backwards or jumps
+    forward by more than `gap_s` (two drives appended to one driving_log.csv)."""
+    starts = [0]
+    for i in range(1, len(times_ns)):
+        step = times_ns[i] - times_ns[i - 1]
+        if step < 0 or step > gap_s * 1e9:
+            starts.append(i)
+    ends = starts[1:] + [len(times_ns)]
+    return [range(a, b) for a, b in zip(starts, ends, strict=True)]
+
+
+def _session_paths(out: Path, n: int) -> list[Path]:
+    """`out` for one session; NAME-1.mcap, NAME-2.mcap, ... beside it for several."""
+    if n == 1:
+        return [out]
+    return [out.with_name(f"{out.stem}-{k + 1}{out.suffix or '.mcap'}") for k in range(n)]
+
+
+def _write_udacity_session(
+    out: Path,
+    rows: list[UdacityRow],
+    overwrite: bool,
+    cameras: dict[str, str],
+    vehicle: Vehicle,
+    source: str,
+    metadata: dict,
+) -> int:
+    """One session's rows as a recording; returns the frames written."""
+    last_t = -1
+    with RecordingWriter(
+        out,
+        overwrite,
+        camera_topic=cameras["center"],
+        vehicle=vehicle,
+        roi=Roi(0.0, 0.375, 1.0, 0.45),  # 320x160 frames: below the horizon, above the bonnet
+        source=source,
+        metadata=metadata,
+    ) as w:
+        for row in rows:
+            t = max(row.t_ns, last_t + 1)  # strictly increasing where two names share a millisecond
+            last_t = t
+            angle = -row.command * UDACITY_SIM_MAX_ANGLE_RAD
+            w.add_frame(
+                t,
+                row.files[0].read_bytes(),
+                udacity_steering_to_inverse_radius(row.command, vehicle),
+                road_wheel_angle=angle,
+                speed=row.speed_mph * MPH_TO_MPS,
+            )
+            for side, f in zip(("left", "right"), row.files[1:], strict=True):
+                if side in cameras and f.is_file():
+                    w.add_image(cameras[side], t, f.read_bytes(), frame_id=f"camera_{side}")
+            controls = {
+                "steering_command": row.command,
+                "throttle": row.throttle,
+                "brake": row.brake,
+                "speed_mph": row.speed_mph,
+            }
+            w.add_json("/vehicle/controls", t, controls, schema_name="udacity.Controls")
+    return len(rows)
+
+
+def _fmt_time(t_ns: int) -> str:
+    t = _dt.datetime.fromtimestamp(t_ns / 1e9, _dt.timezone.utc)
+    return t.strftime("%Y-%m-%d %H:%M:%S")
+
+
 def import_udacity(
     folder: str | os.PathLike,
     out: str | os.PathLike,
@@ -100,19 +239,19 @@ def import_udacity(
 ) -> ImportReport:
     """A simulator folder (driving_log.csv + IMG/) -> recording with the centre camera on
     /camera/center/image, the side cameras on /camera/left/image and /camera/right/image, steering
-    as 1/r, throttle/brake/speed on /vehicle/controls. `limit` keeps the first rows only."""
-    folder = Path(folder)
-    csv_path = folder / "driving_log.csv"
-    img_dir = folder / "IMG"
-    if not csv_path.is_file():
-        raise RecordingError(
-            f"{folder}: no driving_log.csv (a Udacity-simulator folder has driving_log.csv and IMG/)"
-        )
-    if not img_dir.is_dir():
-        raise RecordingError(f"{folder}: no IMG/ folder next to driving_log.csv")
+    as 1/r, throttle/brake/speed on /vehicle/controls. `limit` keeps the first rows only.
+
+    A log holding several sessions (time runs backwards, or stops for longer than
+    UDACITY_SESSION_GAP_S) becomes one recording per session, NAME-1.mcap, NAME-2.mcap, ...: the
+    report is the first one's, with the others in `report.more` and a note saying so."""
+    folder, out = Path(folder), Path(out)
+    csv_path, img_dir = _udacity_paths(folder)
     rows = _read_udacity_rows(csv_path)[:limit]
     if not rows:
         raise RecordingError(f"{csv_path}: no rows")
+    found, missing = _udacity_rows(rows, csv_path, img_dir, fallback_fps)
+    if not found:
+        raise RecordingError(f"{csv_path}: none of the {len(rows)} centre images is in {img_dir}")
     vehicle = vehicle or Vehicle(
         name="Udacity simulator car (wheelbase not published, Lincoln MKZ assumed)"
     )
@@ -121,80 +260,34 @@ def import_udacity(
         f"to positive-left, 1/r = tan(angle) / {vehicle.wheelbase_m:g} m",
         "timestamps from the image file names (recorder's local clock, read as UTC)",
     ]
-    cameras = {"center": "/camera/center/image"}
-    if side_cameras:
-        cameras.update(left="/camera/left/image", right="/camera/right/image")
-    meta = {
-        "cameras": {
-            topic: {
-                "side": side,
-                **(
-                    {}
-                    if side == "center"
-                    else {"lateral_offset_m": None, "note": UDACITY_SIDE_NOTE}
-                ),
-            }
-            for side, topic in cameras.items()
-        },
-        "steering_convention": "positive 1/r turns left (the simulator's command is positive right)",
-        "license": "none stated: evaluation and tests only, never ship this recording",
-    }
-    missing = 0
-    written = 0
-    last_t = -1
-    with RecordingWriter(
-        out,
-        overwrite,
-        camera_topic=cameras["center"],
-        vehicle=vehicle,
-        roi=Roi(0.0, 0.375, 1.0, 0.45),  # 320x160 frames: below the horizon, above the bonnet
-        source=f"Udacity simulator folder {folder.resolve()}",
-        metadata=meta,
-    ) as w:
-        for k, row in enumerate(rows):
-            names = [_base_name(c) for c in row[:3]]
-            files = [img_dir / n for n in names]
-            if not files[0].is_file():
-                missing += 1
-                continue
-            t = udacity_timestamp_ns(names[0])
-            if t is None:
-                t = int(k * 1e9 / fallback_fps)
-            t = max(t, last_t + 1)  # strictly increasing, even where two names share a millisecond
-            last_t = t
-            command = float(row[3])
-            inv_r = udacity_steering_to_inverse_radius(command, vehicle)
-            speed = float(row[6]) * MPH_TO_MPS
-            w.add_frame(
-                t,
-                files[0].read_bytes(),
-                inv_r,
-                road_wheel_angle=-command * UDACITY_SIM_MAX_ANGLE_RAD,
-                speed=speed,
-            )
-            if side_cameras:
-                for side, f in zip(("left", "right"), files[1:], strict=True):
-                    if f.is_file():
-                        w.add_image(cameras[side], t, f.read_bytes(), frame_id=f"camera_{side}")
-            w.add_json(
-                "/vehicle/controls",
-                t,
-                {
-                    "steering_command": command,
-                    "throttle": float(row[4]),
-                    "brake": float(row[5]),
-                    "speed_mph": float(row[6]),
-                },
-                schema_name="udacity.Controls",
-            )
-            written += 1
-        if written == 0:
-            raise RecordingError(
-                f"{csv_path}: none of the {len(rows)} centre images is in {img_dir}"
-            )
+    sessions = udacity_sessions([r.t_ns for r in found])
+    paths = _session_paths(out, len(sessions))
+    for p in paths:  # all refused before any is written: no half-imported log
+        if p.exists() and not overwrite:
+            raise RecordingError(f"{p}: already exists (pass --overwrite to replace it)")
+    cameras = _udacity_cameras(side_cameras)
+    meta = _udacity_metadata(cameras)
+    source = f"Udacity simulator folder {folder.resolve()}"
+    reports = []
+    for k, (sess, path) in enumerate(zip(sessions, paths, strict=True)):
+        part = [found[i] for i in sess]
+        m = meta if len(sessions) == 1 else {**meta, "session": f"{k + 1} of {len(sessions)}"}
+        n = _write_udacity_session(path, part, overwrite, cameras, vehicle, source, m)
+        reports.append(ImportReport(path, n, cameras["center"], n))
+    if len(sessions) > 1:
+        parts = ", ".join(
+            f"{p.name} ({_fmt_time(found[s[0]].t_ns)}, {len(s)} frames)"
+            for s, p in zip(sessions, paths, strict=True)
+        )
+        notes.append(
+            f"{csv_path}: {len(sessions)} sessions (time runs backwards or stops for over "
+            f"{UDACITY_SESSION_GAP_S:g} s between rows), one recording each: {parts}"
+        )
     if missing:
         notes.append(f"{missing} rows skipped: centre image missing from {img_dir}")
-    return ImportReport(Path(out), written, cameras["center"], written, notes)
+    first = reports[0]
+    first.notes, first.more = notes, reports[1:]
+    return first
 
 
 # --- steering CSV (video and image imports) ----------------------------------------------------
@@ -429,6 +522,7 @@ def import_images(
 
 def describe(report: ImportReport) -> Iterable[str]:
     """Lines for the command line: what was written and assumed."""
-    yield f"wrote {report.path}: {report.frames} frames on {report.camera_topic}, {report.steering_samples} steering samples"
+    for r in [report, *report.more]:
+        yield f"wrote {r.path}: {r.frames} frames on {r.camera_topic}, {r.steering_samples} steering samples"
     for n in report.notes:
         yield f"  {n}"

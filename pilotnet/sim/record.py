@@ -25,6 +25,10 @@ from pilotnet.sim.simulation import END_MARGIN_M, START_S, Simulation
 from pilotnet.sim.world import World
 
 STATE_TOPIC = "/sim/state"
+# The longest drive and highest frame rate `record` accepts: the road it builds grows with the
+# drive's length and the frames with both, so a mistyped 1e12 s would run for ever.
+MAX_SECONDS = 3600.0
+MAX_FPS = 120.0
 STEERING_CONVENTION = (
     "inverse turning radius 1/r in 1/m of the path driven; positive = left turn (counter-clockwise)"
 )
@@ -117,8 +121,11 @@ def record(
     from pilotnet.logs.writer import RecordingWriter
 
     out = Path(out)
-    if seconds <= 0 or fps <= 0:
-        raise PilotNetError(f"{out}: --seconds and --fps must be positive")
+    if not (0 < seconds <= MAX_SECONDS and 0 < fps <= MAX_FPS):
+        raise PilotNetError(
+            f"{out}: seconds must be in (0, {MAX_SECONDS:g}] and fps in (0, {MAX_FPS:g}], "
+            f"not {seconds!r} and {fps!r}"
+        )
     camera = camera or Camera()
     probe = make_world(scenario, seed, 10.0)  # the scenario's speed decides the road length
     world = make_world(scenario, seed, road_length_for(probe.speed_mps, seconds))

@@ -5,20 +5,30 @@ in turn, then extra mixed-random worlds), validation worlds seeds 500.., and eve
 afterwards seeds >= 1000, so the evaluation roads are never seen in training. Samples are
 rendered at 640x360 like the recordings and passed through JPEG as the recordings store them.
 Data generation uses `workers` processes; training is the ordinary loop of `pilotnet.training.train`,
-resumable from OUT/checkpoint.pt.
+resumable from OUT/checkpoint.pt. Everything is written under OUT (the finished model as
+OUT/pilotnet.pt); the package's own weights are replaced only when asked (`replace_shipped`), and
+the old file is kept beside them. Each world's samples are cached in OUT/worlds as plain arrays
+(.npz, read without pickle): a cache file someone else shared cannot run code.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import json
 import os
 import platform
+import shutil
+import sys
 import time
+import zipfile
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numpy as np
+
 from pilotnet.atomic import write_atomically
+from pilotnet.errors import PilotNetError
 from pilotnet.model.checkpoint import SHIPPED_MODEL, load_checkpoint, save_checkpoint
 from pilotnet.training.samples import SampleSet, concat, curve_weights
 from pilotnet.training.train import TrainConfig, train
@@ -44,6 +54,7 @@ class ShipRecipe:
     steps: int = 4000
     batch_size: int = 64
     lr: float = 1e-3
+    warmup_steps: int = 100  # TrainConfig's linear warm-up
     mirror: bool = True  # flipped views with negated labels: a left curve teaches a right one
     photometric: float = 0.2  # brightness / contrast / colour jitter
     curve_max_ratio: float = 4.0
@@ -96,7 +107,71 @@ def _jobs(r: ShipRecipe) -> list[tuple]:
 
 def _cache_name(job: tuple) -> str:
     scenario, seed, frames, views, road_m, w, h = job
-    return f"world-{scenario}-seed{seed}-f{frames}-v{views}-{road_m:g}m-{w}x{h}.pt"
+    return f"world-{scenario}-seed{seed}-f{frames}-v{views}-{road_m:g}m-{w}x{h}.npz"
+
+
+CACHE_FORMAT = "pilotnet.world-samples.v1"
+
+
+def save_world_cache(path: Path, samples: SampleSet) -> None:
+    """Write one world's samples as plain arrays (.npz, atomically); no pickled objects."""
+    meta = json.dumps({"format": CACHE_FORMAT, "group_names": list(samples.group_names)})
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:  # a file object: np.savez would append .npz to a name
+            np.savez(
+                f,
+                inputs=samples.inputs.numpy(),
+                labels=samples.labels.numpy(),
+                weights=samples.weights.numpy(),
+                groups=np.asarray(samples.groups, np.int64),
+                views=np.asarray(samples.views, np.int8),
+                meta=np.array(meta),
+            )
+
+    write_atomically(path, write, suffix=".npz")
+
+
+def load_world_cache(path: Path) -> SampleSet:
+    """One world's samples from `save_world_cache`'s file; ValueError if it is not one."""
+    import torch
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"][()]))
+            if meta.get("format") != CACHE_FORMAT:
+                raise ValueError(f"format {meta.get('format')!r}, not {CACHE_FORMAT}")
+            return SampleSet(
+                torch.from_numpy(z["inputs"]),
+                torch.from_numpy(z["labels"]),
+                torch.from_numpy(z["weights"]),
+                z["groups"],
+                [str(n) for n in meta["group_names"]],
+                z["views"],
+            )
+    except (OSError, EOFError, KeyError, TypeError, ValueError, zipfile.BadZipFile) as e:
+        raise ValueError(f"{path}: not a world-samples cache file ({e})") from None
+
+
+def _cached_worlds(jobs: list[tuple], cache_dir: Path) -> dict[int, SampleSet]:
+    """The jobs' samples found in `cache_dir`; a file that does not load is rendered again."""
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    found: dict[int, SampleSet] = {}
+    for i, job in enumerate(jobs):
+        f = cache_dir / _cache_name(job)
+        if f.exists():
+            try:
+                found[i] = load_world_cache(f)
+            except ValueError as e:
+                print(f"note: {e}; rendering that world again", file=sys.stderr)
+    old = sorted(cache_dir.glob("world-*.pt"))
+    if old:  # caches of earlier versions were pickles: never loaded, whoever wrote them
+        print(
+            f"note: {cache_dir}: {len(old)} old .pt cache files ignored (not loaded: they are "
+            "pickles); delete them",
+            file=sys.stderr,
+        )
+    return found
 
 
 def generate(
@@ -109,13 +184,7 @@ def generate(
 
     r = recipe
     jobs = _jobs(r)
-    results: dict[int, SampleSet] = {}
-    if cache_dir is not None:
-        cache_dir.mkdir(parents=True, exist_ok=True)
-        for i, job in enumerate(jobs):
-            f = cache_dir / _cache_name(job)
-            if f.exists():
-                results[i] = torch.load(f, weights_only=False)
+    results: dict[int, SampleSet] = {} if cache_dir is None else _cached_worlds(jobs, cache_dir)
     todo = [i for i in range(len(jobs)) if i not in results]
     bar = tqdm(
         total=len(jobs),
@@ -128,7 +197,7 @@ def generate(
     def keep(i: int, res: SampleSet) -> None:
         results[i] = res
         if cache_dir is not None:
-            write_atomically(cache_dir / _cache_name(jobs[i]), lambda tmp: torch.save(res, tmp))
+            save_world_cache(cache_dir / _cache_name(jobs[i]), res)
         bar.update(1)
 
     if workers > 1 and len(todo) > 1:
@@ -148,41 +217,51 @@ def generate(
     return train_set, val_set
 
 
-def rebuild_shipped(
-    out: str | os.PathLike | None = None,
-    steps: int | None = None,
-    seed: int = 0,
-    progress: bool = True,
-    recipe: ShipRecipe | None = None,
-    workers: int = 2,
-    target: str | os.PathLike = SHIPPED_MODEL,
-) -> Path:
-    """Generate the drives, train, and write the shipped checkpoint (atomically) to `target`."""
-    from pilotnet.sim.camera import Camera
+def backup_name(path: Path, now: _dt.datetime | None = None) -> Path:
+    """A free name beside `path` for the file it replaces: NAME.bak-YYYYMMDDTHHMMSSZ[-k]."""
+    stamp = (now or _dt.datetime.now(_dt.timezone.utc)).strftime("%Y%m%dT%H%M%SZ")
+    candidate = path.with_name(f"{path.name}.bak-{stamp}")
+    k = 1
+    while candidate.exists():
+        candidate = path.with_name(f"{path.name}.bak-{stamp}-{k}")
+        k += 1
+    return candidate
 
-    r = recipe or ShipRecipe()
-    if steps is not None:
-        r = ShipRecipe(**{**r.to_dict(), "steps": steps})
-    out = Path(out or "runs/ship")
-    t0 = time.monotonic()
-    train_set, val_set = generate(r, workers, progress, cache_dir=out / "worlds")
-    t_data = time.monotonic() - t0
-    print(
-        f"rendered {len(train_set)} training and {len(val_set)} validation samples in {t_data:.0f} s",
-        flush=True,
-    )
-    cfg = TrainConfig(
+
+def check_replaceable(target: Path) -> None:
+    """Refuse at once (not after the rebuild) a shipped file whose folder cannot be written."""
+    folder = target.parent
+    if not folder.is_dir() or not os.access(folder, os.W_OK | os.X_OK):
+        raise PilotNetError(f"{target}: cannot replace it: folder {folder} is not writable")
+
+
+def replace_shipped_file(model_file: Path, target: Path) -> Path | None:
+    """Copy `model_file` onto `target` atomically, keeping the old target beside it; returns the
+    backup's path (None where there was no old file)."""
+    backup = None
+    if target.exists():
+        backup = backup_name(target)
+        shutil.copy2(target, backup)
+    write_atomically(target, lambda tmp: shutil.copyfile(model_file, tmp), suffix=".pt")
+    return backup
+
+
+def _train_config(r: ShipRecipe, seed: int) -> TrainConfig:
+    return TrainConfig(
         steps=r.steps,
         batch_size=r.batch_size,
         lr=r.lr,
+        warmup_steps=r.warmup_steps,
         mirror=r.mirror,
         photometric=r.photometric,
         activation_l1=r.activation_l1,
         seed=seed,
         eval_every=max(1, r.steps // 20),
     )
-    roi = Camera().default_roi()
-    prov = {
+
+
+def _provenance(r: ShipRecipe) -> dict:
+    return {
         "data": "road world (pilotnet.sim) only: procedurally generated, no third-party images",
         "train_worlds": f"seeds 0..{r.train_worlds - 1}, scenarios in turn; seeds "
         f"{r.train_worlds}..{r.train_worlds + r.extra_mixed_worlds - 1} mixed-random",
@@ -191,7 +270,43 @@ def rebuild_shipped(
         "rebuild": "pilotnet train --ship",
         "machine": f"{platform.machine()} {os.cpu_count()} cpus",
     }
-    res = train(train_set, val_set, out, cfg, roi=roi, provenance=prov, progress=progress)
+
+
+def rebuild_shipped(
+    out: str | os.PathLike | None = None,
+    steps: int | None = None,
+    seed: int = 0,
+    progress: bool = True,
+    recipe: ShipRecipe | None = None,
+    workers: int = 2,
+    replace_shipped: bool = False,
+    shipped: str | os.PathLike = SHIPPED_MODEL,
+) -> Path:
+    """Generate the drives, train, and write the finished model to OUT/pilotnet.pt (returned).
+
+    Only `replace_shipped` also replaces `shipped` (the package's weights), keeping the old file
+    beside it as pilotnet.pt.bak-<UTC time>.
+    """
+    from pilotnet.sim.camera import Camera
+
+    r = recipe or ShipRecipe()
+    if steps is not None:
+        r = ShipRecipe(**{**r.to_dict(), "steps": steps})
+    out = Path(out or "runs/ship")
+    shipped = Path(shipped)
+    if replace_shipped:
+        check_replaceable(shipped)
+    t0 = time.monotonic()
+    train_set, val_set = generate(r, workers, progress, cache_dir=out / "worlds")
+    t_data = time.monotonic() - t0
+    print(
+        f"rendered {len(train_set)} training and {len(val_set)} validation samples in {t_data:.0f} s",
+        flush=True,
+    )
+    cfg = _train_config(r, seed)
+    roi = Camera().default_roi()
+    res = train(train_set, val_set, out, cfg, roi=roi, provenance=_provenance(r), progress=progress)
+    del train_set, val_set  # the samples are the rebuild's bulk; the model alone is written now
     t_all = time.monotonic() - t0
     ck = load_checkpoint(out / "model.pt")
     prov = {
@@ -201,11 +316,17 @@ def rebuild_shipped(
         "total_seconds": round(t_all),
         "built": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
-    path = save_checkpoint(target, ck.model, ck.roi, prov)
+    path = save_checkpoint(out / "pilotnet.pt", ck.model, ck.roi, prov)
     f = res.final
     print(
-        f"shipped model {path}: {res.steps_done} steps, validation MAE {f.get('val_mae', float('nan')):.5f} 1/m; "
+        f"model {path}: {res.steps_done} steps, validation MAE {f.get('val_mae', float('nan')):.5f} 1/m; "
         f"data {t_data:.0f} s + training {res.seconds:.0f} s = {t_all / 60:.1f} min",
         flush=True,
     )
+    if replace_shipped:
+        backup = replace_shipped_file(path, shipped)
+        kept = f"; the old one is kept as {backup}" if backup else ""
+        print(f"replaced the shipped model {shipped}{kept}", flush=True)
+    else:
+        print(f"the shipped model {shipped} is unchanged (--replace-shipped replaces it)")
     return path

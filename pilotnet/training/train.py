@@ -235,6 +235,131 @@ def activation_penalty(maps: list[torch.Tensor], weight: float) -> torch.Tensor:
     return weight * sum(a.mean() for a in maps)  # maps: (B, 24, 31, 98) ... (B, 64, 1, 18)
 
 
+@dataclass
+class _Run:
+    """The state of one training run between steps: what a checkpoint saves and restores."""
+
+    model: PilotNet
+    opt: torch.optim.Optimizer
+    cfg: TrainConfig
+    out: Path
+    roi: Roi
+    prov: dict
+    step: int = 0
+    history: list[dict] = field(default_factory=list)
+    elapsed_before: float = 0.0  # seconds spent before a resume
+    t0: float = field(default_factory=time.monotonic)
+
+    def elapsed(self) -> float:
+        return self.elapsed_before + time.monotonic() - self.t0
+
+    def save(self, path: Path, with_state: bool) -> None:
+        cfg, extra = self.cfg, {}
+        if with_state:
+            extra = {
+                "optimizer": self.opt.state_dict(),
+                "step": self.step,
+                "train_config": cfg.to_dict(),
+                "history": self.history,
+                "elapsed_s": self.elapsed(),
+            }
+        p = {**self.prov, "steps": self.step, "train_config": cfg.to_dict()}
+        if self.history:
+            p["final_val"] = {k: self.history[-1][k] for k in ("val_loss", "val_mae", "val_rmse")}
+        save_checkpoint(path, exported(self.model, cfg.label_scale), self.roi, p, extra)
+
+
+def _start(
+    train_set: SampleSet,
+    val_set: SampleSet,
+    out: Path,
+    cfg: TrainConfig,
+    roi: Roi,
+    provenance: dict | None,
+    model_config: PilotNetConfig | None,
+    resume: bool,
+) -> tuple[_Run, int]:
+    """A fresh run, or the one in out/checkpoint.pt; and the step it starts at."""
+    torch.manual_seed(cfg.seed)
+    model = PilotNet(model_config)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    prov = {"train_samples": len(train_set), "val_samples": len(val_set), **(provenance or {})}
+    run = _Run(model, opt, cfg, out, roi, prov)
+    ckpt_path = out / "checkpoint.pt"
+    if resume and ckpt_path.exists():
+        run.step, run.history, run.elapsed_before = _restore(ckpt_path, model, opt, cfg)
+        fold_output_scale(
+            model, cfg.label_scale
+        )  # the file holds 1/m weights; train in scaled units
+    return run, run.step
+
+
+def _step(run: _Run, train_set: SampleSet, weights: torch.Tensor, loss_fn: nn.Module) -> float:
+    """One optimizer step; returns the fit loss in (1/m)^2."""
+    cfg, model, opt, step = run.cfg, run.model, run.opt, run.step
+    for group in opt.param_groups:
+        group["lr"] = lr_at(step, cfg)
+    idx = batch_indices(weights, cfg.batch_size, cfg.seed, step)
+    x, y = make_batch(train_set, idx, cfg.mirror, cfg.seed, step, cfg.photometric)
+    if cfg.activation_l1 > 0:
+        pred, maps = model.forward_with_features(x)
+        penalty = activation_penalty(maps, cfg.activation_l1)
+    else:
+        pred, penalty = model(x), 0.0
+    loss = loss_fn(pred, y * cfg.label_scale)  # (B, 1) in training units
+    opt.zero_grad(set_to_none=True)
+    (loss + penalty).backward()
+    opt.step()
+    run.step += 1
+    return float(loss.detach()) / cfg.label_scale**2
+
+
+def _evaluate(run: _Run, val_set: SampleSet, train_loss: float) -> dict:
+    """A CSV row at the current step: the running train loss and the validation scores."""
+    row = {
+        "step": run.step,
+        "train_loss": train_loss,
+        **validate(run.model, val_set, run.cfg.label_scale),
+        "lr": lr_at(run.step - 1, run.cfg),
+        "elapsed_s": round(run.elapsed(), 2),
+    }
+    run.history.append(row)
+    write_csv(run.out / "losses.csv", run.history)
+    return row
+
+
+def _loop(
+    run: _Run,
+    train_set: SampleSet,
+    val_set: SampleSet,
+    end: int,
+    bar: tqdm,
+    on_eval: Callable[[dict], None] | None,
+) -> None:
+    """Steps up to `end`, a validation row every eval_every steps, a checkpoint every
+    checkpoint_every_s seconds."""
+    cfg = run.cfg
+    ckpt_path = run.out / "checkpoint.pt"
+    last_save = run.t0
+    weights = train_set.weights.double()
+    running, n_running = 0.0, 0
+    loss_fn = nn.MSELoss()
+    run.model.train()
+    while run.step < end:
+        running += _step(run, train_set, weights, loss_fn)
+        n_running += 1
+        bar.update(1)
+        if run.step % cfg.eval_every == 0 or run.step == cfg.steps:
+            row = _evaluate(run, val_set, running / n_running)
+            running, n_running = 0.0, 0
+            bar.set_postfix(train=f"{row['train_loss']:.2e}", val_mae=f"{row['val_mae']:.4f}")
+            if on_eval:
+                on_eval(row)
+        if time.monotonic() - last_save > cfg.checkpoint_every_s:
+            run.save(ckpt_path, True)
+            last_save = time.monotonic()
+
+
 def train(
     train_set: SampleSet,
     val_set: SampleSet,
@@ -253,99 +378,34 @@ def train(
     `stop_after` ends the run early at that step (with a checkpoint), as an interruption would.
     """
     cfg = config or TrainConfig()
-    roi = roi or Roi()
-    scale = cfg.label_scale
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / "checkpoint.pt"
     if len(train_set) == 0:
         raise ValueError("no training samples")
-
-    torch.manual_seed(cfg.seed)
-    model = PilotNet(model_config)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    step, history, elapsed_before = 0, [], 0.0
-    if resume and ckpt_path.exists():
-        step, history, elapsed_before = _restore(ckpt_path, model, opt, cfg)
-        fold_output_scale(model, scale)  # the file holds 1/m weights; train in scaled units
-    resumed_from = step
-    prov = {"train_samples": len(train_set), "val_samples": len(val_set), **(provenance or {})}
-
-    def save(path: Path, with_state: bool) -> None:
-        extra = {}
-        if with_state:
-            extra = {
-                "optimizer": opt.state_dict(),
-                "step": step,
-                "train_config": cfg.to_dict(),
-                "history": history,
-                "elapsed_s": elapsed_before + time.monotonic() - t0,
-            }
-        p = {**prov, "steps": step, "train_config": cfg.to_dict()}
-        if history:
-            p["final_val"] = {k: history[-1][k] for k in ("val_loss", "val_mae", "val_rmse")}
-        save_checkpoint(path, exported(model, scale), roi, p, extra)
-
-    t0 = time.monotonic()
-    last_save = t0
+    run, resumed_from = _start(
+        train_set, val_set, out, cfg, roi or Roi(), provenance, model_config, resume
+    )
+    run.t0 = time.monotonic()
     end = cfg.steps if stop_after is None else min(cfg.steps, stop_after)
-    weights = train_set.weights.double()
-    running, n_running = 0.0, 0
-    loss_fn = nn.MSELoss()
-    bar = tqdm(total=cfg.steps, initial=step, disable=not progress, desc="train", unit="step")
-    model.train()
+    bar = tqdm(total=cfg.steps, initial=run.step, disable=not progress, desc="train", unit="step")
     try:
-        while step < end:
-            for group in opt.param_groups:
-                group["lr"] = lr_at(step, cfg)
-            idx = batch_indices(weights, cfg.batch_size, cfg.seed, step)
-            x, y = make_batch(train_set, idx, cfg.mirror, cfg.seed, step, cfg.photometric)
-            if cfg.activation_l1 > 0:
-                pred, maps = model.forward_with_features(x)
-                penalty = activation_penalty(maps, cfg.activation_l1)
-            else:
-                pred, penalty = model(x), 0.0
-            loss = loss_fn(pred, y * cfg.label_scale)  # (B, 1) in training units
-            opt.zero_grad(set_to_none=True)
-            (loss + penalty).backward()
-            opt.step()
-            step += 1
-            running += float(loss.detach()) / cfg.label_scale**2
-            n_running += 1
-            bar.update(1)
-            if step % cfg.eval_every == 0 or step == cfg.steps:
-                row = {
-                    "step": step,
-                    "train_loss": running / n_running,
-                    **validate(model, val_set, scale),
-                    "lr": lr_at(step - 1, cfg),
-                    "elapsed_s": round(elapsed_before + time.monotonic() - t0, 2),
-                }
-                running, n_running = 0.0, 0
-                history.append(row)
-                bar.set_postfix(train=f"{row['train_loss']:.2e}", val_mae=f"{row['val_mae']:.4f}")
-                write_csv(out / "losses.csv", history)
-                if on_eval:
-                    on_eval(row)
-            if time.monotonic() - last_save > cfg.checkpoint_every_s:
-                save(ckpt_path, True)
-                last_save = time.monotonic()
+        _loop(run, train_set, val_set, end, bar, on_eval)
     except KeyboardInterrupt:
-        save(ckpt_path, True)  # resumable: the next run with the same folder picks up from here
+        run.save(ckpt_path, True)  # resumable: the next run with the same folder picks up from here
         raise
     finally:
         bar.close()
-    save(ckpt_path, True)
-    if history:
-        write_csv(out / "losses.csv", history)
-        plot_losses(out / "losses.png", history)
-    if step >= cfg.steps:
-        save(out / "model.pt", False)
-    seconds = elapsed_before + time.monotonic() - t0
-    final = exported(model, scale)
+    run.save(ckpt_path, True)
+    if run.history:
+        write_csv(out / "losses.csv", run.history)
+        plot_losses(out / "losses.png", run.history)
+    if run.step >= cfg.steps:
+        run.save(out / "model.pt", False)
+    final = exported(run.model, cfg.label_scale)
     check = val_set.inputs if len(val_set) else train_set.inputs[: cfg.batch_size * 4]
     silent = silent_layers(final, check)
-    return TrainResult(final, out, history, step, resumed_from, seconds, silent)
+    return TrainResult(final, out, run.history, run.step, resumed_from, run.elapsed(), silent)
 
 
 def _restore(path: Path, model: PilotNet, opt: torch.optim.Optimizer, cfg: TrainConfig):

@@ -1,0 +1,156 @@
+"""Argument types and output checks that the subcommands share: bounded numbers, formats, outputs.
+
+An argparse `type=` that raises `argparse.ArgumentTypeError` makes argparse print one line naming
+the option and exit 2 before any work starts, so a duration of 1e12 s, a NaN rate or a negative
+count never reaches code that would hang or fail deep inside. Each bound is the largest value the
+command can serve in bounded time and memory, not a guess at what users want.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+from pilotnet.errors import PilotNetError
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line (and exit 2, as argparse's do); the
+    subcommands' parsers inherit it."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _number(text: str, kind: type) -> float | int:
+    try:
+        value = kind(text)
+    except ValueError:
+        what = "an integer" if kind is int else "a number"
+        raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
+def bounded(
+    kind: type,
+    lo: float,
+    hi: float,
+    *,
+    lo_open: bool = False,
+    unit: str = "",
+) -> Callable[[str], float | int]:
+    """An argparse type: a finite `kind` (int or float) in [lo, hi] (or (lo, hi] if lo_open)."""
+    left = "(" if lo_open else "["
+    where = f"in {left}{lo:g}, {hi:g}]{(' ' + unit) if unit else ''}"
+
+    def parse(text: str) -> float | int:
+        value = _number(text, kind)
+        if value < lo or (lo_open and value == lo) or value > hi:
+            raise argparse.ArgumentTypeError(f"{text} is out of range: expected a value {where}")
+        return value
+
+    parse.__name__ = "integer" if kind is int else "number"  # argparse names the type by it
+    return parse
+
+
+def positive_float(max: float, unit: str = "") -> Callable[[str], float]:
+    """A finite float > 0 and <= max."""
+    return bounded(float, 0.0, max, lo_open=True, unit=unit)
+
+
+def nonnegative_float(max: float, unit: str = "") -> Callable[[str], float]:
+    """A finite float >= 0 and <= max."""
+    return bounded(float, 0.0, max, unit=unit)
+
+
+def signed_float(limit: float, unit: str = "") -> Callable[[str], float]:
+    """A finite float in [-limit, limit]."""
+    return bounded(float, -limit, limit, unit=unit)
+
+
+def int_range(lo: int, hi: int) -> Callable[[str], int]:
+    """An integer in [lo, hi]."""
+    return bounded(int, lo, hi)
+
+
+# Seeds feed numpy and torch generators, which take 0 .. 2**32 - 1 (numpy) and 2**63 - 1 (torch).
+seed = int_range(0, 2**32 - 1)
+
+
+def fraction(text: str) -> float:
+    """A share strictly between 0 and 1."""
+    value = _number(text, float)
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"{text} is out of range: expected a share in (0, 1)")
+    return value
+
+
+def figure_formats(text: str) -> list[str]:
+    """'png,svg' -> ['png', 'svg'], checked against the formats the figures can be written in."""
+    from pilotnet.explain.figures import parse_formats
+
+    try:
+        return parse_formats(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+# --- outputs ---------------------------------------------------------------------------------
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def check_output_file(
+    path: Path, overwrite: bool, inputs: Iterable[Path] = (), option: str = "--out"
+) -> None:
+    """Refuse, before any work, an output file that cannot be written or must not be replaced:
+    an existing folder, a file without --overwrite, one of the command's inputs, a missing or
+    unwritable parent folder."""
+    path = Path(path)
+    for src in inputs:
+        if _same_file(path, Path(src)):
+            raise PilotNetError(f"{path}: {option} names an input of this command; choose another")
+    if path.is_dir():
+        raise PilotNetError(f"{path}: {option} is a folder; give a file name")
+    if path.exists() and not overwrite:
+        raise PilotNetError(f"{path}: already exists (pass --overwrite to replace it)")
+    _check_writable_folder(path.parent if str(path.parent) else Path("."), path, option)
+
+
+def check_output_folder(path: Path, option: str = "--out") -> None:
+    """Refuse, before any work, an output folder that is a file or cannot be created or written."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise PilotNetError(f"{path}: {option} is a file, not a folder")
+    existing = path
+    while not existing.exists():  # the nearest folder that exists is where mkdir will write
+        if existing.parent == existing:
+            break
+        existing = existing.parent
+    _check_writable_folder(existing, path, option)
+
+
+def _check_writable_folder(folder: Path, target: Path, option: str) -> None:
+    if not folder.exists():
+        raise PilotNetError(f"{target}: folder {folder} does not exist")
+    if not folder.is_dir():
+        raise PilotNetError(f"{target}: {folder} is not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise PilotNetError(f"{target}: {option}: folder {folder} is not writable")
+
+
+def os_error_line(e: OSError) -> str:
+    """One line for an OSError: the file and the reason, without the errno noise."""
+    name = e.filename if e.filename is not None else ""
+    reason = e.strerror or str(e)
+    return f"{name}: {reason}" if name else reason
