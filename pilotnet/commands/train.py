@@ -304,7 +304,13 @@ def load_training_data(args: argparse.Namespace):
                     None if args.camera_pitch_deg is None else _math.radians(args.camera_pitch_deg)
                 )
                 cam = camera_of(rec, args.camera_height, pitch)
-                segment_s = auto_segment_s(rec.timestamps_ns) if auto_segments else args.segment_s
+                segment_s = args.segment_s
+                if auto_segments:
+                    segment_s = auto_segment_s(rec.timestamps_ns)
+                    print(
+                        f"one recording: validating on whole stretches of {segment_s:.3g} s held "
+                        "out of it (--segment-s sets the length, --val a separate recording)"
+                    )
                 sets[kind].append(
                     recording_samples(
                         rec,

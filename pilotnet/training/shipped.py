@@ -29,7 +29,8 @@ import numpy as np
 
 from pilotnet.atomic import write_atomically
 from pilotnet.errors import PilotNetError
-from pilotnet.model.checkpoint import SHIPPED_MODEL, load_checkpoint, save_checkpoint
+from pilotnet.model import checkpoint as _checkpoint
+from pilotnet.model.checkpoint import load_checkpoint, save_checkpoint
 from pilotnet.training.samples import SampleSet, concat, curve_weights
 from pilotnet.training.train import TrainConfig, train
 
@@ -280,12 +281,12 @@ def rebuild_shipped(
     recipe: ShipRecipe | None = None,
     workers: int = 2,
     replace_shipped: bool = False,
-    shipped: str | os.PathLike = SHIPPED_MODEL,
+    shipped: str | os.PathLike | None = None,
 ) -> Path:
     """Generate the drives, train, and write the finished model to OUT/pilotnet.pt (returned).
 
-    Only `replace_shipped` also replaces `shipped` (the package's weights), keeping the old file
-    beside it as pilotnet.pt.bak-<UTC time>.
+    Only `replace_shipped` also replaces `shipped` (default: the package's weights), keeping the
+    old file beside it as pilotnet.pt.bak-<UTC time>.
     """
     from pilotnet.sim.camera import Camera
 
@@ -293,7 +294,7 @@ def rebuild_shipped(
     if steps is not None:
         r = ShipRecipe(**{**r.to_dict(), "steps": steps})
     out = Path(out or "runs/ship")
-    shipped = Path(shipped)
+    shipped = Path(shipped or _checkpoint.SHIPPED_MODEL)
     if replace_shipped:
         check_replaceable(shipped)
     t0 = time.monotonic()

@@ -12,9 +12,11 @@ from mcap_dialects import jpeg, pattern, png
 
 from pilotnet import RecordingError, open_recording
 from pilotnet.logs.importers import (
+    describe,
     import_images,
     import_udacity,
     import_video,
+    udacity_sessions,
     udacity_timestamp_ns,
 )
 from pilotnet.logs.vehicle import Vehicle
@@ -215,3 +217,75 @@ def test_bundled_real_clips_open_with_their_license_next_to_them(name, frames):
         assert len(rec) == frames and (rec.width, rec.height) == (640, 360)
         assert rec.fps == pytest.approx(25.0) and rec.steering_topic is None
         assert "Udacity" in rec.metadata["pilotnet"]["license"] and rec.roi is not None
+
+
+def make_sessions_folder(root: Path, stamps: list[str]) -> Path:
+    """A simulator folder whose rows carry the given name stamps (YYYY_MM_DD_hh_mm_ss_mmm)."""
+    (root / "IMG").mkdir(parents=True)
+    lines = []
+    for i, stamp in enumerate(stamps):
+        names = [f"{side}_{stamp}.jpg" for side in ("center", "left", "right")]
+        for k, nm in enumerate(names):
+            (root / "IMG" / nm).write_bytes(jpeg(pattern(i + 10 * k)))
+        paths = [f"C:\\Users\\me\\Desktop\\track\\IMG\\{nm}" for nm in names]
+        lines.append(",".join(paths + [str(0.01 * i), "0.5", "0", "20"]))
+    (root / "driving_log.csv").write_text("\n".join(lines) + "\n")
+    return root
+
+
+def test_udacity_log_of_two_sessions_becomes_two_recordings(tmp_path):
+    """A 2024 drive appended before a 2018 one: time runs backwards between them. Each session
+    is its own recording with its own times (no 1 ns steps), and the report says so."""
+    first = [f"2024_03_01_10_00_00_{ms:03d}" for ms in (0, 100, 200)]
+    second = [f"2018_07_16_17_11_{s:02d}_000" for s in (43, 44)]
+    folder = make_sessions_folder(tmp_path / "sim", first + second)
+    report = import_udacity(folder, tmp_path / "drive.mcap", side_cameras=False)
+    paths = [tmp_path / "drive-1.mcap", tmp_path / "drive-2.mcap"]
+    assert [r.path for r in [report, *report.more]] == paths
+    assert [r.frames for r in [report, *report.more]] == [3, 2]
+    assert not (tmp_path / "drive.mcap").exists()
+    note = next(n for n in report.notes if "2 sessions" in n)
+    assert "drive-1.mcap (2024-03-01 10:00:00, 3 frames)" in note
+    assert "drive-2.mcap (2018-07-16 17:11:43, 2 frames)" in note
+    lines = list(describe(report))
+    assert lines[0].startswith(f"wrote {paths[0]}: 3 frames") and lines[1].startswith(
+        f"wrote {paths[1]}: 2 frames"
+    )
+    with open_recording(paths[0]) as rec:
+        assert np.diff(rec.timestamps_ns).tolist() == [100_000_000, 100_000_000]  # 10 fps
+        assert rec.timestamps_ns[0] == udacity_timestamp_ns(first[0])
+        np.testing.assert_allclose(
+            rec.steering, [expected_inverse_radius(c) for c in (0, 0.01, 0.02)]
+        )
+    with open_recording(paths[1]) as rec:
+        assert np.diff(rec.timestamps_ns).tolist() == [1_000_000_000]
+        assert rec.timestamps_ns[0] == udacity_timestamp_ns(second[0])
+        assert rec.metadata["pilotnet"]["session"] == "2 of 2"
+
+
+def test_udacity_sessions_split_where_time_goes_back_or_stops_long():
+    """Backwards steps and gaps over UDACITY_SESSION_GAP_S open a session; ties and short gaps not."""
+    s = 1_000_000_000
+    times = [0, s, s, 2 * s, 1, 2, 2 + 3600 * s, 2 + 3601 * s]
+    assert [list(r) for r in udacity_sessions(times)] == [[0, 1, 2, 3], [4, 5], [6, 7]]
+    assert [list(r) for r in udacity_sessions([0, s, 2 * s])] == [[0, 1, 2]]
+
+
+def test_udacity_sessions_refuse_to_replace_any_part_before_writing(tmp_path):
+    """The second session's file exists: nothing is written (no half-imported log)."""
+    folder = make_sessions_folder(
+        tmp_path / "sim", ["2024_03_01_10_00_00_000", "2018_07_16_17_11_43_000"]
+    )
+    (tmp_path / "drive-2.mcap").write_bytes(b"mine")
+    with pytest.raises(RecordingError, match="drive-2.mcap: already exists"):
+        import_udacity(folder, tmp_path / "drive.mcap")
+    assert not (tmp_path / "drive-1.mcap").exists()
+    assert (tmp_path / "drive-2.mcap").read_bytes() == b"mine"
+
+
+def test_udacity_row_with_a_non_numeric_steering_is_one_error(tmp_path):
+    folder = make_udacity_folder(tmp_path / "sim", n=2, header=False)
+    csv_path = folder / "driving_log.csv"
+    csv_path.write_text(csv_path.read_text().replace(",-0.15,", ",left,"))
+    with pytest.raises(RecordingError, match="line 1 is not numeric"):
+        import_udacity(folder, tmp_path / "o.mcap")
