@@ -46,7 +46,8 @@ def bounded(
 ) -> Callable[[str], float | int]:
     """An argparse type: a finite `kind` (int or float) in [lo, hi] (or (lo, hi] if lo_open)."""
     left = "(" if lo_open else "["
-    where = f"in {left}{lo:g}, {hi:g}]{(' ' + unit) if unit else ''}"
+    show = str if kind is int else (lambda v: f"{v:g}")
+    where = f"in {left}{show(lo)}, {show(hi)}]{(' ' + unit) if unit else ''}"
 
     def parse(text: str) -> float | int:
         value = _number(text, kind)

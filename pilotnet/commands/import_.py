@@ -59,6 +59,39 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             help="unit of a CSV column named 'steering' (default 1/m)",
         )
 
+    _add_video(kinds, common, steering_csv)
+    i = kinds.add_parser("images", help="a folder of images in name order")
+    i.add_argument("folder")
+    i.add_argument(
+        "--fps",
+        type=positive_float(MAX_FPS),
+        default=10.0,
+        help="frames per second (default 10)",
+    )
+    steering_csv(i)
+    common(i)
+    p.set_defaults(func=run)
+
+
+def _inputs(args: argparse.Namespace) -> list[Path]:
+    """The files an import reads: an output must never replace one of them."""
+    from pilotnet.logs.importers import image_files
+
+    named = [getattr(args, k, None) for k in ("video", "csv", "license")]
+    files = [Path(p) for p in named if p]
+    folder = Path(args.folder) if getattr(args, "folder", None) else None
+    if folder is not None and folder.is_dir():
+        if args.kind == "udacity":
+            files.append(folder / "driving_log.csv")
+            if (folder / "IMG").is_dir():
+                files += image_files(folder / "IMG")
+        else:
+            files += image_files(folder)
+    return files
+
+
+def _add_video(kinds: argparse._SubParsersAction, common, steering_csv) -> None:
+    """`pilotnet import video` and its options."""
     v = kinds.add_parser("video", help="a video file (mp4, ...) with an optional steering CSV")
     v.add_argument("video")
     steering_csv(v)
@@ -88,35 +121,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--license", default=None, metavar="FILE", help="license text to store in the metadata"
     )
     common(v)
-
-    i = kinds.add_parser("images", help="a folder of images in name order")
-    i.add_argument("folder")
-    i.add_argument(
-        "--fps",
-        type=positive_float(MAX_FPS),
-        default=10.0,
-        help="frames per second (default 10)",
-    )
-    steering_csv(i)
-    common(i)
-    p.set_defaults(func=run)
-
-
-def _inputs(args: argparse.Namespace) -> list[Path]:
-    """The files an import reads: an output must never replace one of them."""
-    from pilotnet.logs.importers import image_files
-
-    named = [getattr(args, k, None) for k in ("video", "csv", "license")]
-    files = [Path(p) for p in named if p]
-    folder = Path(args.folder) if getattr(args, "folder", None) else None
-    if folder is not None and folder.is_dir():
-        if args.kind == "udacity":
-            files.append(folder / "driving_log.csv")
-            if (folder / "IMG").is_dir():
-                files += image_files(folder / "IMG")
-        else:
-            files += image_files(folder)
-    return files
 
 
 def run(args: argparse.Namespace) -> int:

@@ -80,6 +80,12 @@ def register(subparsers) -> None:
         "sparser feature maps make VisualBackProp's masks follow what steers. The right weight "
         "depends on the data: too strong silences layers (a warning says so)",
     )
+    _add_data_options(p)
+    p.set_defaults(func=run)
+
+
+def _add_data_options(p: argparse.ArgumentParser) -> None:
+    """The options that choose and augment the frames trained and validated on."""
     p.add_argument("--val", type=Path, nargs="*", default=None, help="validation recordings")
     p.add_argument(
         "--val-fraction",
@@ -149,7 +155,6 @@ def register(subparsers) -> None:
         "--no-resume", action="store_true", help="start over even if OUT has a checkpoint"
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=run)
 
 
 def find_recordings(paths: list[Path]) -> list[Path]:
@@ -270,18 +275,32 @@ def auto_segment_s(timestamps_ns) -> float:
     return max(min(AUTO_SEGMENT_MAX_S, span_s / AUTO_SEGMENTS * (1 + 1e-6)), 1e-3)
 
 
+def _roi_of(args: argparse.Namespace, rec, path: Path) -> Roi:
+    """--roi (fractions, or pixels of this recording's frames), else the recording's own ROI."""
+    if not args.roi:
+        return rec.roi or Roi()
+    try:
+        return Roi.parse(args.roi, rec.width, rec.height)
+    except ValueError as e:
+        raise PilotNetError(f"{path}: --roi {args.roi}: {e}") from None
+
+
+def _camera_of(args: argparse.Namespace, rec):
+    import math as _math
+
+    from pilotnet.training.samples import camera_of
+
+    pitch = None if args.camera_pitch_deg is None else _math.radians(args.camera_pitch_deg)
+    return camera_of(rec, args.camera_height, pitch)
+
+
 def load_training_data(args: argparse.Namespace):
     """(train SampleSet, validation SampleSet, ROI, provenance) from the command's arguments."""
     import math as _math
 
     from pilotnet.logs.reader import open_recording
     from pilotnet.training.augment import AugmentRange
-    from pilotnet.training.samples import (
-        camera_of,
-        concat,
-        curve_weights,
-        recording_samples,
-    )
+    from pilotnet.training.samples import concat, curve_weights, recording_samples
 
     paths = find_recordings(args.recordings)
     val_paths = find_recordings(args.val) if args.val else []
@@ -294,16 +313,7 @@ def load_training_data(args: argparse.Namespace):
     for kind, group in (("train", paths), ("val", val_paths)):
         for k, path in enumerate(group):
             with open_recording(path) as rec:
-                if roi is None:
-                    roi = (
-                        Roi.parse(args.roi, rec.width, rec.height)
-                        if args.roi
-                        else (rec.roi or Roi())
-                    )
-                pitch = (
-                    None if args.camera_pitch_deg is None else _math.radians(args.camera_pitch_deg)
-                )
-                cam = camera_of(rec, args.camera_height, pitch)
+                roi = roi or _roi_of(args, rec, path)
                 segment_s = args.segment_s
                 if auto_segments:
                     segment_s = auto_segment_s(rec.timestamps_ns)
@@ -311,16 +321,17 @@ def load_training_data(args: argparse.Namespace):
                         f"one recording: validating on whole stretches of {segment_s:.3g} s held "
                         "out of it (--segment-s sets the length, --val a separate recording)"
                     )
+                train = kind == "train"
                 sets[kind].append(
                     recording_samples(
                         rec,
                         roi,
                         fps=args.fps,
-                        augment_per_frame=args.augment if kind == "train" else 0,
+                        augment_per_frame=args.augment if train else 0,
                         augment_range=aug,
-                        camera=cam,
+                        camera=_camera_of(args, rec),
                         default_speed_mps=args.speed,
-                        side_cameras=side if kind == "train" else None,
+                        side_cameras=side if train else None,
                         seed=args.seed * 7919 + k,
                         group_name=str(path),
                         segment_s=segment_s,

@@ -301,3 +301,37 @@ def test_saliency_prints_the_roi_as_roi_takes_it(jpeg, tmp_path, capsys):
         == 0
     )
     assert f"ROI {printed} px" in capsys.readouterr().out
+
+
+def test_the_argument_types_accept_their_range_and_nothing_else():
+    """The shared types: ends included or not as stated, every non-finite value refused."""
+    import argparse
+
+    from pilotnet.commands import args
+
+    pos = args.positive_float(10.0)
+    assert pos("10") == 10.0 and pos("1e-9") == 1e-9
+    frac = args.fraction
+    assert frac("0.5") == 0.5
+    count = args.int_range(1, 5)
+    assert count("5") == 5 and args.seed("4294967295") == 2**32 - 1
+    assert args.figure_formats("PNG, .svg,png") == ["png", "svg"]
+    for parse, bad in [
+        (pos, "0"),
+        (pos, "10.0001"),
+        (pos, "-inf"),
+        (pos, "NaN"),
+        (args.nonnegative_float(1.0), "-0.0001"),
+        (args.signed_float(2.0), "-2.5"),
+        (frac, "0"),
+        (frac, "1"),
+        (count, "0"),
+        (count, "2.5"),
+        (args.seed, "4294967296"),
+        (args.figure_formats, "png,exe"),
+        (args.figure_formats, ""),
+    ]:
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse(bad)
+    with pytest.raises(argparse.ArgumentTypeError, match=r"expected a value in \[0, 4294967295\]"):
+        args.seed("-1")
