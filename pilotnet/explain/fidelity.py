@@ -106,7 +106,7 @@ def response_score(
             f"< {min_response:.2g}): no score"
         )
         nan = math.nan
-        return ResponseScore(nan, nan, nan, nan, whole_response, *r2, reason=reason)
+        return ResponseScore(nan, nan, nan, nan, whole_response, r2[0], r2[1], r2[2], reason)
     dww = float((dw * dw).sum())
     return ResponseScore(
         class1_share=float((d1 * dw).sum()) / dww,

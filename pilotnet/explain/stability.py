@@ -40,10 +40,10 @@ def frame_motion(prev_y: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 def shifted(mask: np.ndarray, dx: float, dy: float) -> tuple[np.ndarray, np.ndarray]:
     """`mask` moved by (dx, dy) pixels (bilinear), and where it has values (not brought in)."""
     h, w = mask.shape
-    m = np.float64([[1, 0, dx], [0, 1, dy]])
+    m = np.array([[1, 0, dx], [0, 1, dy]], np.float64)
     moved = cv2.warpAffine(mask.astype(np.float64), m, (w, h), flags=cv2.INTER_LINEAR)
-    inside = cv2.warpAffine(np.ones((h, w)), m, (w, h), flags=cv2.INTER_LINEAR) > 0.999
-    return moved, inside
+    inside = cv2.warpAffine(np.ones((h, w), np.float64), m, (w, h), flags=cv2.INTER_LINEAR) > 0.999
+    return np.asarray(moved), inside
 
 
 def mask_stability(

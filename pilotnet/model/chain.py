@@ -118,7 +118,7 @@ def module_spec(m: nn.Module) -> dict:
             "out": m.out_channels,
             "kernel": _pair(m.kernel_size),
             "stride": _pair(m.stride),
-            "padding": _pair(m.padding),  # type: ignore[arg-type]
+            "padding": _pair(m.padding),
             "bias": m.bias is not None,
         }
     if isinstance(m, nn.Linear):
@@ -175,7 +175,8 @@ def module_from_spec(d: dict) -> nn.Module:
         if t == "ELU":
             return nn.ELU(float(d["alpha"]))
         if t == "ZeroPad2d":
-            return nn.ZeroPad2d(tuple(int(v) for v in d["pad"]))
+            left, right, top, bottom = (int(v) for v in d["pad"])
+            return nn.ZeroPad2d((left, right, top, bottom))
         if t == "Affine":
             return Affine(d["scale"], d["offset"])
         if t == "Crop2d":

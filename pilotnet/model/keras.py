@@ -251,6 +251,7 @@ class _Builder:
             self.add(nn.ZeroPad2d(pad))
         with torch.no_grad():
             conv.weight.copy_(torch.from_numpy(kernel.transpose(3, 2, 0, 1).copy()))
+            assert conv.bias is not None
             conv.bias.copy_(
                 torch.from_numpy(w["bias"]) if "bias" in w else torch.zeros(kernel.shape[3])
             )
