@@ -40,6 +40,7 @@ from pilotnet.logs.vehicle import (
     steering_wheel_to_inverse_radius,
 )
 from pilotnet.model.chain import Normalization
+from pilotnet.model.preprocess import rgb_to_yuv
 from pilotnet.model.roi import Roi
 
 if sys.version_info >= (3, 11):
@@ -246,6 +247,6 @@ def prepare_input(frames: np.ndarray | list[np.ndarray], spec: InputSpec) -> np.
         if spec.colour == "BGR":
             img = img[..., ::-1]
         elif spec.colour == "YUV":
-            img = cv2.cvtColor(img, cv2.COLOR_RGB2YUV)
+            img = rgb_to_yuv(img)  # the project's one conversion (preprocess.py)
         out[i] = img.transpose(2, 0, 1)
     return out
