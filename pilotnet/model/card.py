@@ -8,7 +8,7 @@ output is turned into 1/r (what the monitor draws) through the bicycle model:
     [input]
     crop = [0.15, 0.47, 0.69, 0.28]   # left, top, width, height as fractions of the camera frame
     size = [68, 264]                  # height, width the network takes
-    colour = "RGB"                    # RGB, BGR or YUV (OpenCV's COLOR_RGB2YUV)
+    colour = "RGB"                    # RGB, BGR or YUV (BT.601, as preprocess.rgb_to_yuv)
     normalize = "none"                # done inside the model; see chain.Normalization
 
     [output]
