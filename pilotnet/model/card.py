@@ -8,7 +8,7 @@ output is turned into 1/r (what the monitor draws) through the bicycle model:
     [input]
     crop = [0.15, 0.47, 0.69, 0.28]   # left, top, width, height as fractions of the camera frame
     size = [68, 264]                  # height, width the network takes
-    colour = "RGB"                    # RGB, BGR or YUV (OpenCV's COLOR_RGB2YUV)
+    colour = "RGB"                    # RGB, BGR or YUV (BT.601, as preprocess.rgb_to_yuv)
     normalize = "none"                # done inside the model; see chain.Normalization
 
     [output]
@@ -40,6 +40,7 @@ from pilotnet.logs.vehicle import (
     steering_wheel_to_inverse_radius,
 )
 from pilotnet.model.chain import Normalization
+from pilotnet.model.preprocess import rgb_to_yuv
 from pilotnet.model.roi import Roi
 
 if sys.version_info >= (3, 11):
@@ -246,6 +247,6 @@ def prepare_input(frames: np.ndarray | list[np.ndarray], spec: InputSpec) -> np.
         if spec.colour == "BGR":
             img = img[..., ::-1]
         elif spec.colour == "YUV":
-            img = cv2.cvtColor(img, cv2.COLOR_RGB2YUV)
+            img = rgb_to_yuv(img)  # the project's one conversion (preprocess.py)
         out[i] = img.transpose(2, 0, 1)
     return out
