@@ -44,7 +44,12 @@ def script_html(name: str) -> str:
     viser inserts the snippet as innerHTML, where a <script> element never runs; the error handler
     of an image that cannot load does, once, when the snippet is first shown.
     """
-    code = html.escape(read_text(name), quote=True)
+    return inline_script_html(read_text(name))
+
+
+def inline_script_html(source: str) -> str:
+    """JavaScript source as an HTML snippet that runs once, as `script_html` does."""
+    code = html.escape(source, quote=True)
     return f'<img src="data:," alt="" style="display:none" onerror="{code}"/>'
 
 

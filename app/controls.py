@@ -103,8 +103,24 @@ class Controls:
         self.tab.update(method=method)
 
     def _toggle_auto(self) -> None:
-        self.w.threshold.disabled = bool(self.w.auto.value)
-        self.tab.update(auto_threshold=bool(self.w.auto.value))
+        auto = bool(self.w.auto.value)
+        self.w.threshold.disabled = auto
+        if auto:
+            self.tab.update(auto_threshold=True)
+            return
+        # By hand from where the automatic threshold was (the slider shows it).
+        v = inputs.slider(self.w.threshold)
+        threshold = self.tab.snapshot().threshold if v is None else float(v)
+        self.tab.update(auto_threshold=False, threshold=threshold)
+
+    def show_auto_threshold(self, threshold: float) -> None:
+        """Show the threshold the automatic one came to on the (disabled) Threshold slider."""
+        if not self.tab.snapshot().auto_threshold:
+            return
+        value = min(max(round(threshold, 2), self.w.threshold.min), self.w.threshold.max)
+        if self.w.threshold.value != value:
+            with self.quietly():
+                self.w.threshold.value = value
 
     def _toggle_play(self) -> None:
         self._on_play()

@@ -108,7 +108,8 @@ class Downloads:
             target.add_notification("Export failed", f"{type(e).__name__}: {e}", color="red")
             return
         note.remove()
-        name = self.export_name("figures" if kind == "all" else kind, ext)
+        # The zip holds the figures in one format: its name says which, so one never replaces another.
+        name = self.export_name(f"figures_{fmt}" if kind == "all" else kind, ext)
         target.send_file_download(name, data, save_immediately=True)
 
     def start_export(self, kind: str) -> None:

@@ -118,7 +118,9 @@ class FrameSource:
         t_s = (frame.timestamp_ns - _first_ns(rec)) / 1e9
         finfo = FrameInfo(info.name, key.frame, len(rec), t_s, frame.steering, camera.assumed)
         img = monitor.compose_monitor(a, camera, finfo)
-        text = f"t = {t_s:.2f} s of {info.duration_s:.2f} s, frame {key.frame + 1} of {len(rec)}"
+        text = (
+            f"t = {t_s:.2f} s of {info.duration_s:.2f} s, {monitor.frame_text(key.frame, len(rec))}"
+        )
         # Other tabs will show these very arrays: an edit in place would change their views too.
         for arr in (img, a.frame, a.roi_rgb, a.mask):
             arr.setflags(write=False)

@@ -101,6 +101,12 @@ def camera_view_height(frame: np.ndarray, width: int = WIDTH) -> int:
     return max(1, int(round(frame.shape[0] * width / frame.shape[1])))
 
 
+def frame_text(index: int, count: int) -> str:
+    """'frame 119 (0-199)': frames are numbered from 0 everywhere (slider, text, export names,
+    the command line)."""
+    return f"frame {index} (0-{max(0, count - 1)})"
+
+
 def steering_text(k: float) -> str:
     """'0.0123 1/m (r 81 m right)': the value and what it means on the road."""
     if abs(k) < 1e-6:
@@ -119,7 +125,7 @@ def readout_strip(
         draw.text(strip, f"driver    {steering_text(info.driver)}", (10, 46), 0.58, draw.DRIVER)
     else:
         draw.text(strip, "driver    (no steering in this log)", (10, 46), 0.58, draw.DIM)
-    t = f"{info.recording}  frame {info.index + 1}/{info.count}  t = {info.time_s:.2f} s"
+    t = f"{info.recording}  {frame_text(info.index, info.count)}  t = {info.time_s:.2f} s"
     draw.text(strip, t, (10, 68), 0.45, draw.DIM)
     # Bar: the centre is straight ahead, each side full scale at |1/r| = full_scale (r = 20 m).
     bx0, bx1, by = width - 380, width - 20, 30

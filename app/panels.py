@@ -69,10 +69,12 @@ class PanelWorker:
         model: torch.nn.Module,
         client: viser.ClientHandle,
         before_panels,
+        on_auto_threshold=lambda _threshold: None,
     ):
         self.tab, self.w, self.rendered, self.curves = tab, widgets, rendered, curves
         self._model = model  # the panels' own forward passes
         self._before = before_panels  # called first on each paused frame (the held-back text)
+        self._on_auto_threshold = on_auto_threshold  # the threshold the automatic one came to
         self.scene = RoadScene(client)
         self._lock = threading.Lock()
         self._job: PanelJob | None = None
@@ -209,7 +211,9 @@ class PanelWorker:
         else:
             shifts = res.shifts
             curves = {"class1": res.class1, "class2": res.class2, "whole": res.whole}
-            caption, pending = shift_caption(res), ""
+            caption, pending = shift_caption(res, s.auto_threshold), ""
+            if s.auto_threshold:
+                self._on_auto_threshold(res.threshold)
         panel = monitor.compose_shift(
             img, outline, steering, shifts, curves, current, caption, pending_text=pending
         )
@@ -221,9 +225,11 @@ class PanelWorker:
         self.shift_key = shift_key
 
 
-def shift_caption(res: ShiftTestResult) -> str:
+def shift_caption(res: ShiftTestResult, automatic: bool = False) -> str:
+    """The fidelity line under Figure 8, with the threshold as the Threshold slider shows it."""
     f = res.fidelity
+    how = " (automatic)" if automatic else ""
     return (
-        f"threshold {res.threshold:.2f}, dilation {res.dilation_px} px: "
+        f"threshold {res.threshold:.2f}{how}, dilation {res.dilation_px} px: "
         f"Class 1 slope {f.class1_rel:+.2f} x whole, Class 2 {f.class2_rel:+.2f} x whole"
     )

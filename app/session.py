@@ -51,6 +51,7 @@ class ClientSession:
             copy.deepcopy(shared.model).eval(),
             client,
             self.text.flush,
+            self.controls.show_auto_threshold,
         )
         self.monitor = MonitorWorker(
             self.tab,

@@ -4,6 +4,7 @@ help) and the wide monitor panel with its three combined images. Handles only, n
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 
 import viser
@@ -25,6 +26,39 @@ FIGURE_LABELS = {
 FIGURE_FORMATS = ("png", "svg", "pdf")
 SHIFT_RANGE = 40  # the shift sliders run from -SHIFT_RANGE to +SHIFT_RANGE network pixels
 JPEG_QUALITY = 85
+SHIFT_SLIDERS = ("Class 1 shift", "Class 2 shift", "Whole-image shift")
+SHIFT_TAB = "Shift test"
+# Touching a shift slider brings the Shift test tab forward, where the shift shows (viser 1.1.1
+# cannot select a tab from the server). Capture phase: the slider-key guard stops arrow keys at
+# <body> on their way up.
+SHIFT_TAB_JS = """(() => {
+  if (window.__pilotnetShiftTab) return;
+  window.__pilotnetShiftTab = true;
+  const sliders = new Set(__SLIDERS__);
+  const onShiftSlider = (target) => [...document.querySelectorAll("label")].some((label) => {
+    const widget = sliders.has(label.textContent.trim()) && document.getElementById(label.htmlFor);
+    return widget && widget.contains(target);
+  });
+  const press = (el) => {  // the dock's tabs answer the pointer, not a bare click()
+    for (const type of ["pointerdown", "mousedown", "pointerup", "mouseup", "click"]) {
+      const Kind = type.startsWith("pointer") ? PointerEvent : MouseEvent;
+      el.dispatchEvent(new Kind(type, {bubbles: true, cancelable: true, button: 0, isPrimary: true}));
+    }
+  };
+  const show = () => {
+    const tab = [...document.querySelectorAll('[role="tab"]')].find(
+      (t) => t.textContent.trim() === __TAB__);
+    if (tab && tab.getAttribute("aria-selected") !== "true") press(tab);
+  };
+  const onInput = (event) => {
+    if (!(event.target instanceof Element) || !onShiftSlider(event.target)) return;
+    if (event.type === "keydown") setTimeout(show, 0);
+    // After the drag: the synthetic pointer events must not end the slider's own.
+    else document.addEventListener("pointerup", () => setTimeout(show, 0), {once: true});
+  };
+  document.addEventListener("pointerdown", onInput, true);
+  document.addEventListener("keydown", onInput, true);
+})();""".replace("__SLIDERS__", json.dumps(SHIFT_SLIDERS)).replace("__TAB__", json.dumps(SHIFT_TAB))
 
 
 class Widgets:
@@ -41,6 +75,7 @@ class Widgets:
         gui = client.gui
         gui.add_html(assets.style_html())
         gui.add_html(assets.script_html("slider_keys.js"))
+        gui.add_html(assets.inline_script_html(SHIFT_TAB_JS))
         gui.add_html(
             f'<img src="{assets.logo_url()}" alt="PilotNet explorer" style="height:28px"/>'
         )
@@ -77,15 +112,15 @@ class Widgets:
 
     def _add_shift_test(self, gui) -> None:
         r = SHIFT_RANGE
-        self.c1 = gui.add_slider("Class 1 shift", min=-r, max=r, step=1, initial_value=0)
-        self.c2 = gui.add_slider("Class 2 shift", min=-r, max=r, step=1, initial_value=0)
-        self.whole = gui.add_slider("Whole-image shift", min=-r, max=r, step=1, initial_value=0)
+        self.c1, self.c2, self.whole = (
+            gui.add_slider(label, min=-r, max=r, step=1, initial_value=0) for label in SHIFT_SLIDERS
+        )
         self.auto = gui.add_checkbox(
             f"Auto threshold (Class 1 = {DEFAULT_CLASS1_SHARE:.0%} of the ROI)",
             initial_value=True,
         )
         self.threshold = gui.add_slider(
-            "Threshold", min=0.05, max=0.95, step=0.05, initial_value=0.5, disabled=True
+            "Threshold", min=0.01, max=0.99, step=0.01, initial_value=0.5, disabled=True
         )
         self.dilation = gui.add_slider("Dilation (px)", min=0, max=60, step=1, initial_value=30)
 
@@ -126,7 +161,7 @@ class Widgets:
             self.layers = gui.add_image(
                 monitor.placeholder("pause to see the layers", (monitor.WIDTH, 300)), format="jpeg"
             )
-        with self.panel.add_tab("Shift test", icon=viser.Icon.ARROWS_HORIZONTAL):
+        with self.panel.add_tab(SHIFT_TAB, icon=viser.Icon.ARROWS_HORIZONTAL):
             self.shift = gui.add_image(
                 monitor.placeholder("computing ...", (monitor.WIDTH, 300)), format="jpeg"
             )

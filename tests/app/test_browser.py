@@ -177,8 +177,8 @@ def test_the_time_text_catches_up_after_quick_steps(browser, explorer, monkeypat
         widget_id(page, "Frame"),
     )
     wait_for(lambda: session.rendered.state.frame == 5, what="frame 5 rendered")
-    wait_for(lambda: "frame 6 of 12" in session.widgets.time.content, what="the text for frame 5")
-    page.get_by_text("frame 6 of 12").wait_for()
+    wait_for(lambda: "frame 5 (0-11)" in session.widgets.time.content, what="the text for frame 5")
+    page.get_by_text("frame 5 (0-11)").wait_for()
     page.context.close()
 
 
@@ -490,3 +490,19 @@ def test_a_recording_named_with_markup_shows_its_name_as_text(browser, tmp_path)
         context.close()
     finally:
         ex.stop()
+
+
+def test_moving_a_shift_slider_brings_the_shift_test_tab_forward(browser, explorer):
+    """On the Monitor tab, a key press on "Class 1 shift" shows the Shift test tab, where the
+    shift is seen; the Frame slider leaves the tab alone."""
+    page, session = open_tab(browser, explorer)
+    shift_tab = page.get_by_role("tab", name="Shift test")
+    monitor_tab = page.get_by_role("tab", name="Monitor")
+    assert monitor_tab.get_attribute("aria-selected") == "true"
+    move_slider(page, "Frame", "ArrowRight", 1)
+    wait_for(lambda: session.snapshot().frame == 1, what="frame 1 on the server")
+    assert monitor_tab.get_attribute("aria-selected") == "true"
+    move_slider(page, "Class 1 shift", "ArrowRight", 1)
+    wait_for(lambda: shift_tab.get_attribute("aria-selected") == "true", what="the Shift test tab")
+    wait_for(lambda: session.snapshot().class1_shift == 1, what="the shift on the server")
+    page.context.close()

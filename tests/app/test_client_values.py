@@ -52,7 +52,7 @@ def sent(session, wire, handle, value, field=None, expect=None):
         ("whole", "whole_shift", 10**9, 40),
         ("step", "layer_step", 99, 5),
         ("fps", "fps", 0, 1.0),
-        ("threshold", "threshold", 7.5, 0.95),
+        ("threshold", "threshold", 7.5, 0.99),
         ("frame", "frame", 10**6, N_FRAMES - 1),
     ],
 )

@@ -48,3 +48,65 @@ def test_importing_the_session_does_not_import_the_server():
         [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True
     )
     assert out.stdout.strip() == "False"
+
+
+def test_frames_are_numbered_from_0_in_the_slider_the_text_the_strip_and_export_names(
+    shared, viser_tab
+):
+    from app.monitor import frame_text
+
+    _server, client, _wire = viser_tab
+    session = ClientSession(shared, client)
+    session.start()
+    try:
+        session.widgets.frame.value = 3
+        wait_for(lambda: session.rendered.state and session.rendered.state.frame == 3)
+        wait_for(lambda: "frame 3 (0-3)" in session.widgets.time.content, what="the time text")
+        assert frame_text(3, 4) == "frame 3 (0-3)"  # the monitor's readout strip says the same
+        assert "_frame00003_" in session.downloads.export_name("monitor", "png")
+    finally:
+        session.close()
+
+
+def test_all_figures_as_a_zip_get_a_name_per_format(shared, viser_tab, monkeypatch):
+    _server, client, _wire = viser_tab
+    session = ClientSession(shared, client)
+    session.start()
+    names: list[str] = []
+    monkeypatch.setattr(client, "send_file_download", lambda name, *_a, **_k: names.append(name))
+    try:
+        wait_for(lambda: session.rendered.renders > 0, what="the first render")
+        session.widgets.fig_kind.value = "All of them (zip)"
+        for fmt in ("png", "svg", "pdf"):
+            session.widgets.fig_format.value = fmt
+            session.downloads.export_paper_figure(None)
+        assert len(names) == 3 and len(set(names)) == 3, names
+        assert all(
+            n.endswith(f"_figures_{f}.zip")
+            for n, f in zip(names, ("png", "svg", "pdf"), strict=True)
+        )
+    finally:
+        session.close()
+
+
+def test_the_threshold_slider_shows_the_automatic_threshold_of_the_caption(
+    shared, viser_tab, monkeypatch
+):
+    """With "Auto threshold" on, the disabled slider moves to the threshold the curves used, and
+    unticking it goes on by hand from there."""
+    from app import shiftview
+
+    monkeypatch.setattr(shiftview, "DEBOUNCE_S", 0.05)
+    _server, client, _wire = viser_tab
+    session = ClientSession(shared, client)
+    session.start()
+    try:
+        req = wait_for(lambda: session.panels.shift_key, what="the shift panel").request
+        res = wait_for(lambda: session.curves.get(req), timeout=60, what="the curves")
+        wait_for(lambda: session.panels.shift_key.pending is False, what="the curves drawn")
+        shown = session.widgets.threshold.value
+        assert shown == round(res.threshold, 2) and shown != 0.5
+        session.widgets.auto.value = False
+        assert session.snapshot().threshold == shown and not session.snapshot().auto_threshold
+    finally:
+        session.close()
