@@ -55,7 +55,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--overwrite", action="store_true", help="replace an existing output")
     add_limit_arguments(p)
-    p.set_defaults(func=run)
+    p.set_defaults(func=run_reporting_warnings)
 
 
 def add_limit_arguments(p: argparse.ArgumentParser) -> None:
@@ -104,22 +104,6 @@ def _progress(desc: str):
 
 
 def run(args: argparse.Namespace) -> int:
-    import warnings
-
-    from pilotnet.logs.reader import RecordingWarning
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", RecordingWarning)
-        try:
-            return _run(args)
-        finally:
-            # One line each, as the CLI prints errors, not Python's two-line warning format.
-            for w in caught:
-                if issubclass(w.category, RecordingWarning):
-                    print(f"warning: {w.message}", file=sys.stderr)
-
-
-def _run(args: argparse.Namespace) -> int:
     from app import export
     from app.analysis import Analyzer
     from pilotnet.logs.reader import open_recording
@@ -192,3 +176,20 @@ def _run(args: argparse.Namespace) -> int:
         )
     print(path)
     return 0
+
+
+def run_reporting_warnings(args: argparse.Namespace) -> int:
+    """`run`, with each RecordingWarning printed as one line on stderr."""
+    import warnings
+
+    from pilotnet.logs.reader import RecordingWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RecordingWarning)
+        try:
+            return run(args)
+        finally:
+            # One line each, as the CLI prints errors, not Python's two-line warning format.
+            for w in caught:
+                if issubclass(w.category, RecordingWarning):
+                    print(f"warning: {w.message}", file=sys.stderr)

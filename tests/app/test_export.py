@@ -217,3 +217,21 @@ def test_figures_are_written_to_a_temporary_folder_and_renamed(model, tmp_path, 
     files = figures.report_figures(model, frame, folder, Roi(), formats="png", shifts=[0, 10])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["figs"]
     assert sorted(p.name for p in folder.iterdir()) == sorted(p.name for p in files.paths)
+
+
+def test_cli_export_says_skipped_frames_in_one_line_and_fails_on_an_all_corrupt_log(
+    log, tmp_path, capsys
+):
+    """`pilotnet export analysed`: a skipped corrupt frame is one `warning:` line on stderr; a
+    log whose every frame is corrupt is one error line and exit 1, with no output file."""
+    from pilotnet.cli import main
+
+    out = tmp_path / "a.mcap"
+    assert main(["export", "analysed", str(log), "--out", str(out), "--model", "untrained"]) == 0
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("warning:")]
+    assert err == [f"warning: {log}: 1 corrupt frames skipped (3)"]
+    bad = write_drive(tmp_path / "bad.mcap", 2, corrupt={0, 1})
+    target = tmp_path / "b.mcap"
+    assert main(["export", "analysed", str(bad), "--out", str(target), "--model", "untrained"]) == 1
+    assert "every frame of 0..1 is corrupt" in capsys.readouterr().err
+    assert not target.exists()
