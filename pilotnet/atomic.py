@@ -3,8 +3,8 @@
 A failure at any point leaves the target as it was (the user's file is never half-written), and
 the finished file gets the permissions any new file gets there (tempfile.mkstemp's are 0600, too
 private for a log, a figure or a checkpoint that others read). Temporaries are named
-`.TARGET.PID-XXXXXXXX.tmp[.ext]`, so that the next write beside the same target removes those a
-killed writer left (its process is gone, or the file is older than STALE_AFTER_S). An output
+`.TARGET.PID-XXXXXXXX.tmp[.ext]`, so that the next write into the same folder removes those a
+killed writer left there (its process is gone, or the file is older than STALE_AFTER_S). An output
 never replaces an input: `check_not_input` compares the files themselves, not their names.
 """
 
@@ -37,9 +37,13 @@ def _extension(suffix: str) -> str:
     return ext if ext.startswith(".") else ""
 
 
-def _temporary_pattern(name: str) -> re.Pattern:
-    # mkstemp's random part is 8 characters of [a-z0-9_]; the old names lack the process id.
-    return re.compile(re.escape(f".{name}.") + r"(?:(\d+)-)?[a-z0-9_]{8}\.tmp(?:\.\w+)?$")
+# mkstemp's random part is 8 characters of [a-z0-9_]; the process id before it marks ours.
+_TEMPORARY = re.compile(r"^\..+\.(\d+)-[a-z0-9_]{8}\.tmp(?:\.\w+)?$")
+
+
+def _old_temporary_pattern(name: str) -> re.Pattern:
+    """Temporaries of `name` as named before the process id was part of the name."""
+    return re.compile(re.escape(f".{name}.") + r"[a-z0-9_]{8}\.tmp(?:\.\w+)?$")
 
 
 def _writer_gone(pid: int) -> bool:
@@ -55,21 +59,24 @@ def _writer_gone(pid: int) -> bool:
 
 
 def clean_stale_temporaries(path: Path, now: float | None = None) -> list[Path]:
-    """Remove the temporaries of `path` that killed writers left beside it; returns them."""
+    """Remove the temporaries that killed writers left in `path`'s folder; returns them.
+
+    Ours (named with a process id) go when that process is gone or they are old; those of
+    `path` named the older way (no process id) go only when old."""
     path = Path(path)
-    pattern, now = _temporary_pattern(path.name), time.time() if now is None else now
+    old_style, now = _old_temporary_pattern(path.name), time.time() if now is None else now
     removed = []
     try:
         entries = list(os.scandir(path.parent))
     except OSError:
         return removed
     for entry in entries:
-        m = pattern.match(entry.name)
-        if m is None:
+        m = _TEMPORARY.match(entry.name)
+        if m is None and not old_style.match(entry.name):
             continue
         try:
             old = now - entry.stat(follow_symlinks=False).st_mtime > STALE_AFTER_S
-            if not (old or (m.group(1) and _writer_gone(int(m.group(1))))):
+            if not (old or (m is not None and _writer_gone(int(m.group(1))))):
                 continue
             if entry.is_dir(follow_symlinks=False):
                 shutil.rmtree(entry.path)

@@ -230,17 +230,21 @@ def test_a_writer_killed_outright_leaves_a_temporary_the_next_one_removes(tmp_pa
 
 
 def test_stale_temporaries_go_by_dead_writer_or_by_age(tmp_path):
-    """A temporary whose writer's process is gone goes at once; one without a process id in its
-    name (older versions) goes once older than STALE_AFTER_S; others stay."""
+    """A temporary in the folder whose writer's process is gone goes at once, whatever target it
+    was for; one without a process id in its name (older versions) goes once older than
+    STALE_AFTER_S, and only for the same target; the user's hidden files stay."""
     target = tmp_path / "v.mp4"
     dead = tmp_path / f".v.mp4.{_dead_pid()}-k2j4h5g6.tmp.mp4"
     unnamed_old = tmp_path / ".v.mp4.ab12cd34.tmp"
     unnamed_new = tmp_path / ".v.mp4.zz12cd34.tmp"
     other_target = tmp_path / f".w.mp4.{_dead_pid()}-k2j4h5g6.tmp"
-    for f in (dead, unnamed_old, unnamed_new, other_target):
+    other_unnamed_old = tmp_path / ".w.mp4.ab12cd34.tmp"
+    users = tmp_path / ".v.mp4.notes.tmp"
+    for f in (dead, unnamed_old, unnamed_new, other_target, other_unnamed_old, users):
         f.write_bytes(b"x")
     old = time.time() - STALE_AFTER_S - 60
-    os.utime(unnamed_old, (old, old))
+    for f in (unnamed_old, other_unnamed_old, users):
+        os.utime(f, (old, old))
     removed = clean_stale_temporaries(target)
-    assert sorted(removed) == sorted([dead, unnamed_old])
-    assert unnamed_new.exists() and other_target.exists()
+    assert sorted(removed) == sorted([dead, unnamed_old, other_target])
+    assert unnamed_new.exists() and other_unnamed_old.exists() and users.exists()
