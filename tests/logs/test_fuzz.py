@@ -2,7 +2,8 @@
 
 Each source log (the project's RecordingWriter uncompressed, zstd and lz4; ROS 2, ROS 1, Foxglove
 protobuf and JSON, chunked and unchunked) is damaged by seeded byte-level mutations: bit flips,
-truncation, overwritten length fields, duplicated and removed records. Every damaged file is read
+truncation, overwritten length fields, chunks claiming gigabytes, duplicated and removed records,
+alone and two or three together. Every damaged file is read
 in a child process that measures its peak memory, with a time bound per case; for each file the
 outcome must be one of: every frame equal to the source's; a warning (or a CorruptFrameError
 naming the frame) saying what was lost; one clean RecordingError naming the file.
@@ -25,12 +26,22 @@ from pathlib import Path
 import numpy as np
 
 SEED = 18
-CASES_PER_SOURCE = 8  # one mutation each
+CASES_PER_SOURCE = 9  # one mutation each
 MIXED_PER_SOURCE = 3  # two or three mutations each
 CASE_SECONDS = 10
 MEMORY_LIMIT_BYTES = 1.5e9
 ROOT = Path(__file__).resolve().parents[2]
-MUTATIONS = ("bitflip", "truncate", "length", "field", "duplicate", "remove", "bitflip", "length")
+MUTATIONS = (
+    "bitflip",
+    "truncate",
+    "length",
+    "field",
+    "duplicate",
+    "remove",
+    "claim",
+    "bitflip",
+    "length",
+)
 
 
 # --- the source logs ---------------------------------------------------------------------------
@@ -129,6 +140,10 @@ def mutate(data: bytes, kind: str, rng: random.Random) -> bytes:
         pos = rng.randrange(8, len(b) - 8)
         b[pos : pos + rng.choice([4, 8])] = b"\xff" * 8 if rng.random() < 0.5 else b"\x7f" * 8
         b = b[: len(data)]
+    elif kind == "claim" and any(b[pos] == 0x06 for pos, _ in recs):
+        # A chunk claiming gigabytes decompressed (a 230 KB chunk once expanded to 3.2 GB).
+        pos = rng.choice([pos for pos, _ in recs if b[pos] == 0x06])
+        b[pos + 9 + 16 : pos + 9 + 24] = struct.pack("<Q", rng.choice([3_200_000_000, 2**40]))
     elif not recs:  # damaged beyond its first record already
         b[rng.randrange(8, len(b))] ^= 0xFF
     elif kind == "duplicate":
@@ -276,6 +291,8 @@ def test_damaged_logs_give_intact_frames_a_warning_or_one_clean_error(tmp_path):
     ]
     assert not failures, "\n".join(failures)
     peak = max(r["rss"] for r in results)
+    slowest = max(r["s"] for r in results)
+    print(f"fuzz: {len(results)} cases, peak RSS {peak / 1e6:.0f} MB, slowest case {slowest:.2f} s")
     assert peak < MEMORY_LIMIT_BYTES, f"peak RSS {peak / 1e9:.2f} GB"
     assert counts.get("intact", 0) + counts.get("warned", 0) + counts.get("error", 0) == len(cases)
 
