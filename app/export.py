@@ -269,25 +269,8 @@ def export_analysed(
                     failed.append(e)
                     continue
                 a: FrameAnalysis = analyzer.analyse(frame.image, roi, method)
-                t = int(frame.timestamp_ns)
                 # The camera frame as stored, bit for bit; pixels only for raw-image logs.
-                w.add_frame(t, rec.encoded_image(i) or frame.image, steering=frame.steering)
-                w.add_json(
-                    PREDICTED_TOPIC,
-                    t,
-                    {
-                        "inverse_turning_radius": a.prediction,
-                        "unit": "1/m, positive left",
-                        "method": method,
-                    },
-                )
-                w.add_image(MASK_TOPIC, t, a.mask, format="png")
-                w.add_image(
-                    SALIENT_TOPIC,
-                    t,
-                    monitor.draw.overlay_mask(a.frame, a.mask_frame),
-                    format="jpeg",
-                )
+                _write_analysed_frame(w, frame, rec.encoded_image(i), a, method)
                 if progress:
                     progress(k + 1, len(frames))
             if len(failed) == len(frames):
@@ -304,6 +287,19 @@ def export_analysed(
                 },
             )
     return out
+
+
+def _write_analysed_frame(w, frame, encoded: bytes | None, a: FrameAnalysis, method: str) -> None:
+    """One frame of an analysed log: the camera frame, the prediction, the mask, the overlay."""
+    t = int(frame.timestamp_ns)
+    w.add_frame(t, encoded or frame.image, steering=frame.steering)
+    w.add_json(
+        PREDICTED_TOPIC,
+        t,
+        {"inverse_turning_radius": a.prediction, "unit": "1/m, positive left", "method": method},
+    )
+    w.add_image(MASK_TOPIC, t, a.mask, format="png")
+    w.add_image(SALIENT_TOPIC, t, monitor.draw.overlay_mask(a.frame, a.mask_frame), format="jpeg")
 
 
 def figure_bytes(
