@@ -5,6 +5,11 @@ lists every message from the MCAP message indexes without decompressing anything
 message (uncompressed chunks) or one chunk (through a small cache) per frame. Files without
 indexes, and logs cut short by a crash, are indexed by one scan over their complete chunks.
 
+Damage is never read silently: a frame that cannot be trusted (its chunk fails its CRC, its index
+entry points elsewhere, its image header is over `ReadLimits`) raises CorruptFrameError naming
+it; what indexing lost or assumed is a RecordingWarning (also kept in `warnings`); a file that
+contradicts itself is a RecordingError. `limits=ReadLimits(...)` raises the memory caps.
+
 Steering is converted to the inverse turning radius 1/r (1/m, positive turns left, as PilotNet
 predicts it) with a bicycle model, and aligned to each frame's time by linear interpolation.
 """
