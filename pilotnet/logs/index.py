@@ -551,6 +551,7 @@ class McapIndex:
 
     def _index_from_summary(self, summary: Summary) -> dict[str, TopicIndex]:
         builder = _IndexBuilder(self._warn)
+        listed: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # chunk, channel, times, offsets
         for ci in summary.chunk_indexes:
             k = len(self.chunks)
             comp_len = len(ci.compression.encode())
@@ -575,10 +576,40 @@ class McapIndex:
                 )
                 self._index_chunk_contents(k, builder)
                 continue
-            for cid, times, offsets in rows:
+            listed += [(k, cid, times, offsets) for cid, times, offsets in rows]
+        bad = self._implausible_entries(summary, listed)
+        for k, cid, times, offsets in listed:
+            if k not in bad:
                 builder.add(cid, times, offsets, k)
+        for k, why in sorted(bad.items()):
+            self._warn(
+                f"chunk {k} at byte {self.chunks[k].start}: its message index is damaged "
+                f"({why}); its messages were listed from the chunk itself"
+            )
+            self._index_chunk_contents(k, builder)
         self._check_counts(summary, builder)
         return builder.build(self.channels, self.schemas)
+
+    def _implausible_entries(self, summary: Summary, listed: list) -> dict[int, str]:
+        """Chunks whose message index entries point past the chunk's end or log times outside
+        its time range: checked for all chunks at once (a few array operations, not per chunk)."""
+        if not listed:
+            return {}
+        k = np.concatenate([np.full(r[2].size, r[0], np.int64) for r in listed])
+        t = np.concatenate([r[2] for r in listed])
+        o = np.concatenate([r[3] for r in listed])
+        cis = summary.chunk_indexes
+        size = np.array([ci.uncompressed_size for ci in cis], np.uint64)[k]
+        lo = np.array([ci.message_start_time for ci in cis], np.uint64)[k]
+        hi = np.array([ci.message_end_time for ci in cis], np.uint64)[k]
+        past_end = o + np.uint64(31) > size
+        outside = (hi > 0) & ((t < lo) | (t > hi))
+        bad: dict[int, str] = {}
+        for j in np.unique(k[outside]).tolist():
+            bad[j] = "log times outside the chunk's time range"
+        for j in np.unique(k[past_end]).tolist():
+            bad[j] = "offsets past the chunk's end"
+        return bad
 
     def _message_index_rows(self, ci: Any) -> list[tuple[int, np.ndarray, np.ndarray]] | str:
         """(channel id, log times, offsets) from one chunk's message index records, each found
@@ -599,17 +630,6 @@ class McapIndex:
             if rcid != cid or nbytes != length - 6 or nbytes % 16:
                 return f"the record at byte {at} does not hold channel {cid}'s entries"
             a = np.frombuffer(block, "<u8", count=nbytes // 8, offset=pos + 15).reshape(-1, 2)
-            if a.size and int(a[:, 1].max()) + 31 > ci.uncompressed_size:
-                return f"channel {cid}'s offsets point past the chunk's end"
-            if (
-                a.size
-                and ci.message_end_time
-                and not (
-                    int(a[:, 0].min()) >= ci.message_start_time
-                    and int(a[:, 0].max()) <= ci.message_end_time
-                )
-            ):
-                return f"channel {cid}'s log times lie outside the chunk's time range"
             rows.append((cid, a[:, 0], a[:, 1]))
         return rows
 
