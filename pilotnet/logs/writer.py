@@ -124,7 +124,7 @@ class RecordingWriter:
         frame_id: str = "camera",
         jpeg_quality: int = 90,
         compression: str = "none",
-        chunk_size: int = 2 * 1024 * 1024,
+        chunk_size: int = 1024 * 1024,
     ):
         self.path = Path(path)
         if self.path.exists() and not overwrite:
