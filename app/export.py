@@ -253,7 +253,6 @@ def export_analysed(
             calibration = rec.calibration
         except Exception:
             calibration = None
-        failed: list[PilotNetError] = []
         with RecordingWriter(
             out,
             overwrite=overwrite,
@@ -262,17 +261,7 @@ def export_analysed(
             source=f"pilotnet export analysed: {Path(recording).name} frames {frames[0]}..{frames[-1]}",
             jpeg_quality=95,
         ) as w:
-            for k, i in enumerate(frames):
-                try:
-                    frame = rec[i]
-                except PilotNetError as e:
-                    failed.append(e)
-                    continue
-                a: FrameAnalysis = analyzer.analyse(frame.image, roi, method)
-                # The camera frame as stored, bit for bit; pixels only for raw-image logs.
-                _write_analysed_frame(w, frame, rec.encoded_image(i), a, method)
-                if progress:
-                    progress(k + 1, len(frames))
+            failed = _write_analysed_frames(w, rec, frames, roi, analyzer, method, progress)
             if len(failed) == len(frames):
                 raise _all_corrupt(recording, frames, failed)  # the writer drops its temporary
             skipped = len(failed)
@@ -287,6 +276,25 @@ def export_analysed(
                 },
             )
     return out
+
+
+def _write_analysed_frames(
+    w, rec, frames: range, roi, analyzer: Analyzer, method: str, progress: Progress | None
+) -> list[PilotNetError]:
+    """Analyse and write each frame; the frames that could not be read are returned, not written."""
+    failed: list[PilotNetError] = []
+    for k, i in enumerate(frames):
+        try:
+            frame = rec[i]
+        except PilotNetError as e:
+            failed.append(e)
+            continue
+        a: FrameAnalysis = analyzer.analyse(frame.image, roi, method)
+        # The camera frame as stored, bit for bit; pixels only for raw-image logs.
+        _write_analysed_frame(w, frame, rec.encoded_image(i), a, method)
+        if progress:
+            progress(k + 1, len(frames))
+    return failed
 
 
 def _write_analysed_frame(w, frame, encoded: bytes | None, a: FrameAnalysis, method: str) -> None:
