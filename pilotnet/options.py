@@ -24,6 +24,7 @@ DEFAULT_METHOD: Method = "visualbackprop"
 # Which evidence of a signed output the gradient methods show (see pilotnet.explain.saliency).
 Sign = Literal["abs", "positive", "negative"]
 SIGNS: tuple[Sign, ...] = get_args(Sign)
+DEFAULT_SIGN: Sign = "abs"
 
 # pilotnet.explain.shift
 Fill = Literal["inpaint", "original", "black"]

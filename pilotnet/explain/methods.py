@@ -31,7 +31,15 @@ from pilotnet.explain.visualbackprop import (
     model_plan,
     visual_backprop_with_plan,
 )
-from pilotnet.options import DEFAULT_METHOD, METHODS, SIGNS, Method, Sign, check_choice
+from pilotnet.options import (
+    DEFAULT_METHOD,
+    DEFAULT_SIGN,
+    METHODS,
+    SIGNS,
+    Method,
+    Sign,
+    check_choice,
+)
 
 
 class SaliencyMethod(Protocol):
@@ -41,7 +49,7 @@ class SaliencyMethod(Protocol):
 
     def __init__(self, model: nn.Module) -> None: ...
 
-    def attribute(self, x: torch.Tensor, sign: Sign = "abs") -> SaliencyResult:
+    def attribute(self, x: torch.Tensor, sign: Sign = DEFAULT_SIGN) -> SaliencyResult:
         """Saliency of network inputs `x` (B, C, H, W): a mask (B, 1, H, W) in [0, 1] per image."""
         ...
 
@@ -64,7 +72,7 @@ class VisualBackProp:
         self.plan = model_plan(self.model, self.plan)
         return visual_backprop_with_plan(self.model, self.plan, x)
 
-    def attribute(self, x: torch.Tensor, sign: Sign = "abs") -> SaliencyResult:
+    def attribute(self, x: torch.Tensor, sign: Sign = DEFAULT_SIGN) -> SaliencyResult:
         check_choice(sign, SIGNS, "sign")
         vbp = self.explain(x)
         return SaliencyResult(vbp.mask, vbp.output, self.name, vbp.intermediate[0])
@@ -78,7 +86,7 @@ class InputGradient:
     def __init__(self, model: nn.Module) -> None:
         self.model = model
 
-    def attribute(self, x: torch.Tensor, sign: Sign = "abs") -> SaliencyResult:
+    def attribute(self, x: torch.Tensor, sign: Sign = DEFAULT_SIGN) -> SaliencyResult:
         return gradient_saliency(self.model, x, check_choice(sign, SIGNS, "sign"))
 
 
@@ -91,7 +99,7 @@ class GradCam:
         self.model = model
         self.layer = layer if layer is not None else conv_relu_layers(model)[-1][1]
 
-    def attribute(self, x: torch.Tensor, sign: Sign = "abs") -> SaliencyResult:
+    def attribute(self, x: torch.Tensor, sign: Sign = DEFAULT_SIGN) -> SaliencyResult:
         return grad_cam(self.model, x, check_choice(sign, SIGNS, "sign"), self.layer)
 
 
@@ -107,7 +115,7 @@ class IntegratedGradients:
             raise ValueError(f"steps must be at least 1, not {steps}")
         self.model, self.baseline, self.steps = model, baseline, steps
 
-    def attribute(self, x: torch.Tensor, sign: Sign = "abs") -> SaliencyResult:
+    def attribute(self, x: torch.Tensor, sign: Sign = DEFAULT_SIGN) -> SaliencyResult:
         sign = check_choice(sign, SIGNS, "sign")
         return integrated_gradients(self.model, x, sign, self.baseline, self.steps)
 
@@ -141,7 +149,7 @@ def method_spec(name: str) -> MethodSpec:
 
 
 def compute_saliency(
-    model: nn.Module, x: torch.Tensor, method: Method = DEFAULT_METHOD, sign: Sign = "abs"
+    model: nn.Module, x: torch.Tensor, method: Method = DEFAULT_METHOD, sign: Sign = DEFAULT_SIGN
 ) -> SaliencyResult:
     """Saliency of network inputs `x` (B, C, H, W) by `method` (one of METHODS): mask (B, 1, H, W).
 

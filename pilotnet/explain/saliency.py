@@ -39,8 +39,8 @@ from pilotnet._lazy import lazy_exports
 from pilotnet.explain.hooks import layer_outputs
 from pilotnet.explain.visualbackprop import conv_relu_layers, normalize_per_image
 from pilotnet.options import DEFAULT_METHOD as DEFAULT_METHOD  # re-exported, see below
+from pilotnet.options import DEFAULT_SIGN, SIGNS, Method, Sign
 from pilotnet.options import METHODS as METHODS
-from pilotnet.options import SIGNS, Method, Sign
 
 IG_STEPS = 32  # midpoint-rule steps; sum(attr) matches f(x) - f(b) to about 1-2% on PilotNet
 IG_CHUNK = 256  # interpolated images per forward/backward pass, bounds memory for big batches
@@ -100,7 +100,9 @@ def input_gradient(model: nn.Module, x: torch.Tensor) -> tuple[torch.Tensor, tor
     return grad, y.detach()  # (B, C, H, W), (B, 1)
 
 
-def gradient_saliency(model: nn.Module, x: torch.Tensor, sign: Sign = "abs") -> SaliencyResult:
+def gradient_saliency(
+    model: nn.Module, x: torch.Tensor, sign: Sign = DEFAULT_SIGN
+) -> SaliencyResult:
     """Input-gradient saliency: the per-pixel sensitivity of the steering output."""
     grad, y = input_gradient(model, x)
     raw = _pixel_map(grad, sign)
@@ -110,7 +112,7 @@ def gradient_saliency(model: nn.Module, x: torch.Tensor, sign: Sign = "abs") -> 
 def integrated_gradients(
     model: nn.Module,
     x: torch.Tensor,
-    sign: Sign = "abs",
+    sign: Sign = DEFAULT_SIGN,
     baseline: torch.Tensor | None = None,
     steps: int | None = None,
 ) -> SaliencyResult:
@@ -135,7 +137,7 @@ def integrated_gradients(
 
 
 def grad_cam(
-    model: nn.Module, x: torch.Tensor, sign: Sign = "abs", layer: nn.Module | None = None
+    model: nn.Module, x: torch.Tensor, sign: Sign = DEFAULT_SIGN, layer: nn.Module | None = None
 ) -> SaliencyResult:
     """Grad-CAM on the output of `layer` (default: the last Conv2d's ReLU), upsampled to the input."""
     if layer is None:

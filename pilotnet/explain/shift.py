@@ -67,6 +67,7 @@ from pilotnet.options import (
     DEFAULT_DILATION_PX,
     DEFAULT_FILL,
     DEFAULT_METHOD,
+    DEFAULT_SIGN,
     FILLS,
     METHODS,
     SIGNS,
@@ -433,7 +434,7 @@ def shift_test(
     method: Method = DEFAULT_METHOD,
     fill: Fill = DEFAULT_FILL,
     axis: Axis = DEFAULT_AXIS,
-    sign: Sign = "abs",
+    sign: Sign = DEFAULT_SIGN,
     mask: np.ndarray | None = None,
     class1_share: float = DEFAULT_CLASS1_SHARE,
 ) -> ShiftTestResult:
