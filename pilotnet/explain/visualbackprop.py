@@ -46,25 +46,84 @@ class _Level:
     padding: tuple[int, int]
 
 
-def conv_relu_layers(model: nn.Module) -> list[tuple[nn.Conv2d, nn.Module]]:
-    """The (Conv2d, ReLU) pairs of the model's feature chain, in forward order.
+# Activations whose output VisualBackProp reads. LeakyReLU and ELU let negative values through;
+# a negative activation means the unit is off, and the averaged maps are multiplied level by level,
+# where two negatives would make a positive: so only the positive part is averaged (for ReLU that
+# changes nothing).
+ACTIVATIONS = (nn.ReLU, nn.LeakyReLU, nn.ELU, nn.SELU, nn.SiLU, nn.Tanh, nn.Sigmoid, nn.Softplus)
+_POOLS = (nn.MaxPool2d, nn.AvgPool2d)
+_BETWEEN = (nn.BatchNorm2d, nn.Dropout, nn.Dropout2d, nn.Identity)  # inside a level, no scaling
 
-    Accepts any module whose Conv2d layers are each directly followed by a ReLU in registration
-    order (PilotNet's `features`, or a user's own chain); raises ValueError otherwise.
+
+@dataclass(frozen=True)
+class FeatureLevel:
+    """One scaling step of the feature chain: a conv (read after its activation) or a pooling."""
+
+    kind: str  # "conv" or "pool"
+    module: nn.Module  # the Conv2d or the pooling layer: kernel, stride, padding
+    tap: nn.Module  # whose output is averaged: the conv's activation, or the pooling itself
+    level: _Level
+
+
+def _level_of(m: nn.Module, pre_pad: tuple[int, int] = (0, 0)) -> _Level:
+    k, s = m.kernel_size, m.stride or m.kernel_size  # type: ignore[attr-defined]
+    pad = m.padding  # type: ignore[attr-defined]
+    k2 = (k, k) if isinstance(k, int) else tuple(k)
+    s2 = (s, s) if isinstance(s, int) else tuple(s)
+    p2 = (pad, pad) if isinstance(pad, int) else tuple(pad)
+    return _Level(k2, s2, (p2[0] + pre_pad[0], p2[1] + pre_pad[1]))  # type: ignore[arg-type]
+
+
+def feature_levels(model: nn.Module) -> list[FeatureLevel]:
+    """The conv and pooling steps of the model's feature chain, in registration (forward) order.
+
+    Each Conv2d must reach an activation (`ACTIVATIONS`), with at most a BatchNorm or a dropout
+    between them; a ZeroPad2d before a conv counts as its padding (its leading side); pooling after
+    the first conv is a scaling step of its own. The walk ends at the first Flatten or Linear.
+    Raises ValueError for a chain it cannot read.
     """
-    mods = [m for m in model.modules() if not list(m.children())]  # leaves in registration order
-    pairs = []
-    for i, m in enumerate(mods):
-        if isinstance(m, nn.Conv2d):
-            nxt = mods[i + 1] if i + 1 < len(mods) else None
-            if not isinstance(nxt, nn.ReLU):
-                raise ValueError(f"VisualBackProp needs a ReLU after every Conv2d; {m} has {nxt}")
+    levels: list[FeatureLevel] = []
+    conv: nn.Conv2d | None = None
+    pre_pad = (0, 0)
+    for m in (m for m in model.modules() if not list(m.children())):  # leaves in order
+        if isinstance(m, (nn.Flatten, nn.Linear)) or type(m).__name__.startswith("Flatten"):
+            break
+        if isinstance(m, nn.ZeroPad2d):
+            left, _right, top, _bottom = m.padding
+            pre_pad = (top, left)
+        elif isinstance(m, nn.Conv2d):
+            if conv is not None:
+                raise ValueError(
+                    f"VisualBackProp needs a ReLU (or another activation) after every Conv2d; {conv} has {m}"
+                )
             if m.dilation != (1, 1) or m.groups != 1 or isinstance(m.padding, str):
                 raise ValueError(f"VisualBackProp supports plain conv layers only, not {m}")
-            pairs.append((m, nxt))
-    if not pairs:
+            conv = m
+        elif isinstance(m, ACTIVATIONS) and conv is not None:
+            levels.append(FeatureLevel("conv", conv, m, _level_of(conv, pre_pad)))
+            conv, pre_pad = None, (0, 0)
+        elif isinstance(m, _POOLS) and conv is None and levels:
+            levels.append(FeatureLevel("pool", m, m, _level_of(m)))
+        elif not isinstance(m, _BETWEEN) and conv is not None:
+            raise ValueError(
+                f"VisualBackProp needs a ReLU (or another activation) after every Conv2d; {conv} has {m}"
+            )
+    if conv is not None:
+        raise ValueError(
+            f"VisualBackProp needs a ReLU (or another activation) after every Conv2d; {conv} has none"
+        )
+    if not any(lv.kind == "conv" for lv in levels):
         raise ValueError("the model has no Conv2d + ReLU layers to visualise")
-    return pairs
+    return levels
+
+
+def conv_relu_layers(model: nn.Module) -> list[tuple[nn.Conv2d, nn.Module]]:
+    """The (Conv2d, activation) pairs of the model's feature chain, in forward order.
+
+    PilotNet's are (Conv2d, ReLU); imported chains may have BatchNorm between and LeakyReLU or ELU
+    (see `feature_levels`). Raises ValueError for a chain VisualBackProp cannot read.
+    """
+    return [(lv.module, lv.tap) for lv in feature_levels(model) if lv.kind == "conv"]  # type: ignore[misc]
 
 
 @lru_cache(maxsize=256)
@@ -129,8 +188,15 @@ class ModelPlan:
         # PilotNet hands its feature maps over directly; any other chain goes through hooks.
         self.direct = isinstance(model, PilotNet) and type(model).forward is PilotNet.forward
         self.key = self.key_of(model)
-        self.pairs = conv_relu_layers(model)
-        self.levels = [_Level(c.kernel_size, c.stride, c.padding) for c, _ in self.pairs]  # type: ignore[arg-type]
+        self.steps = feature_levels(model)
+        self.pairs = [(s.module, s.tap) for s in self.steps]
+        self.levels = [s.level for s in self.steps]
+        # Read only the positive part where an activation lets negatives through (see ACTIVATIONS).
+        self.keep = (
+            _channel_mean
+            if all(isinstance(s.tap, (nn.ReLU, *_POOLS)) for s in self.steps)
+            else _positive_channel_mean
+        )
         self.matrices: dict[tuple, list[tuple[torch.Tensor, torch.Tensor]]] = {}
 
     def key_of(self, model: nn.Module) -> tuple[int, ...]:
@@ -190,13 +256,17 @@ def _channel_mean(x: torch.Tensor) -> torch.Tensor:
     return x.mean(1, keepdim=True)  # (B, C, h, w) -> (B, 1, h, w)
 
 
+def _positive_channel_mean(x: torch.Tensor) -> torch.Tensor:
+    return x.clamp(min=0).mean(1, keepdim=True)  # LeakyReLU / ELU: negative means off
+
+
 def _averaged_maps(
     model: nn.Module, plan: ModelPlan, images: torch.Tensor
 ) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """The model's output and each conv layer's channel-mean map after ReLU, in one forward pass."""
     if plan.direct and not _has_own_hooks(model):
         return model.forward_with_features(images, keep=_channel_mean)  # type: ignore[operator]
-    with layer_outputs([relu for _conv, relu in plan.pairs], _channel_mean) as averaged:
+    with layer_outputs([tap for _module, tap in plan.pairs], plan.keep) as averaged:
         output = model(images)  # (B, 1)
     return output, averaged
 
