@@ -16,16 +16,11 @@ import numpy as np
 from app import draw
 from app.analysis import FrameAnalysis
 from app.geometry import RIGHT_IS_POSITIVE, GroundCamera, arc_points
+from pilotnet.explain.methods import LABELS
 from pilotnet.model.preprocess import mask_to_frame
 
 WIDTH = 960
 ROI_LINE_PX = 3  # drawn at display size; >= 2 px so the pure green survives JPEG
-METHOD_LABELS = {
-    "visualbackprop": "VisualBackProp",
-    "gradient": "Gradient",
-    "gradcam": "Grad-CAM",
-    "integrated_gradients": "Integrated gradients",
-}
 LAYER_NAMES = ["conv1", "conv2", "conv3", "conv4", "conv5"]
 
 
@@ -177,7 +172,7 @@ def compose_monitor(
     a: FrameAnalysis, camera: GroundCamera, info: FrameInfo, width: int = WIDTH
 ) -> np.ndarray:
     """The in-car monitor (paper Fig. 5 and 6): camera with ROI and paths, readouts, salient objects."""
-    method = METHOD_LABELS.get(a.method, a.method)
+    method = LABELS.get(a.method, a.method)  # type: ignore[call-overload]  # a.method is a str from the tab
     rows = [
         readout_strip(a.prediction, info, width),
         label_bar(f"Salient objects ({method})", width, "ROI (network input) | mask on the frame"),
