@@ -24,6 +24,8 @@ from torch import nn
 
 from pilotnet.atomic import temporary_folder_beside, write_atomically
 from pilotnet.errors import PilotNetError
+from pilotnet.explain.deletion import DeletionCurves
+from pilotnet.explain.sanity import RandomisationResult
 from pilotnet.explain.shift import (
     DEFAULT_CLASS1_SHARE,
     DEFAULT_DILATION_PX,
@@ -328,3 +330,63 @@ def _write_report_folder(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return [out_dir / f.name for f in written]
+
+
+# --- the trust checks (pilotnet.explain.deletion, .sanity) ------------------------------------
+
+
+def deletion_figure(curves: DeletionCurves, method: str = "") -> Figure:
+    """Deletion and insertion curves: the share of the steering left (or back) as pixels go
+    (or return) in mask order, against random order."""
+    fig = Figure(figsize=(8.6, 3.6), dpi=DPI, layout="constrained")
+    axes = fig.subplots(1, 2, sharey=True)
+    scored = not curves.reason
+    for ax, name, title in (
+        (axes[0], "deletion", "Deletion (lower area is better)"),
+        (axes[1], "insertion", "Insertion (higher area is better)"),
+    ):
+        ours, rand = getattr(curves, name), getattr(curves, f"{name}_random")
+        if scored:
+            ours, rand = curves.remaining(ours), curves.remaining(rand)
+        x = curves.fractions * 100
+        ax.plot(x, ours, "-", color="tab:green", lw=2, label=f"{method or 'mask'} order")
+        if np.isfinite(rand).any():
+            ax.plot(x, rand, "--", color="0.45", lw=1.5, label="random order")
+        area = getattr(curves, f"{name}_area")
+        rarea = getattr(curves, f"{name}_random_area")
+        ax.set_title(f"{title}\narea {area:.2f}, random {rarea:.2f}", fontsize=10)
+        ax.set_xlabel("pixels removed (%)" if name == "deletion" else "pixels put back (%)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="best")
+    axes[0].set_ylabel(
+        "share of the steering from the blurred image's" if scored else "steering output (1/m)"
+    )
+    if not scored:
+        fig.suptitle(curves.reason, fontsize=9)
+    return fig
+
+
+def randomisation_figure(results: list[RandomisationResult], steps: int = 5) -> Figure:
+    """The randomisation strip: each method's mask as the layers are randomised from the top."""
+    if not results:
+        raise ValueError("no randomisation results to draw")
+    n = len(results[0].layers)
+    picks = sorted({round(i * (n - 1) / max(steps - 1, 1)) for i in range(steps)}) if n else []
+    fig = Figure(
+        figsize=(1.9 * (len(picks) + 1), 1.05 * len(results) + 0.6), dpi=DPI, layout="constrained"
+    )
+    axes = np.atleast_2d(fig.subplots(len(results), len(picks) + 1, squeeze=False))
+    for row, r in zip(axes, results, strict=True):
+        row[0].imshow(r.original, cmap=MASK_CMAP, vmin=0, vmax=1)
+        row[0].set_ylabel(r.method, fontsize=8)
+        row[0].set_title("trained", fontsize=8)
+        for ax, i in zip(row[1:], picks, strict=True):
+            ax.imshow(r.masks[i], cmap=MASK_CMAP, vmin=0, vmax=1)
+            ax.set_title(f"to {r.layers[i]}\nrank {r.rank_correlation[i]:.2f}", fontsize=7)
+        for ax in row:
+            _bare(ax)
+    fig.suptitle(
+        "Masks as the layers are randomised, output layer first (rank correlation with the trained mask)",
+        fontsize=9,
+    )
+    return fig

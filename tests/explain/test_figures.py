@@ -157,3 +157,29 @@ def test_parse_formats():
     assert parse_formats("png, SVG") == ["png", "svg"]
     with pytest.raises(ValueError, match="png, svg, pdf"):
         parse_formats("gif")
+
+
+def test_the_trust_figures_draw_deletion_curves_and_the_randomisation_strip(tmp_path):
+    """Both figures render for the shipped model on the demo road, and say when there is no area."""
+    import dataclasses
+
+    from pilotnet import load_model
+    from pilotnet.explain.deletion import deletion_curves
+    from pilotnet.explain.figures import deletion_figure, randomisation_figure, save_figure
+    from pilotnet.explain.saliency import compute_saliency
+    from pilotnet.explain.sanity import cascading_randomisation
+
+    model = load_model()
+    x = to_network_input([road_frame(180, 320)], model.roi)
+    mask = compute_saliency(model, x, "visualbackprop").mask[0, 0]
+    curves = deletion_curves(model, x, mask, steps=10, random_orders=1)
+    fig = deletion_figure(curves, "visualbackprop")
+    assert "area" in fig.axes[0].get_title() and len(fig.axes[0].lines) == 2
+    flat = dataclasses.replace(curves, baseline_output=curves.output)
+    assert "barely moves" in deletion_figure(flat)._suptitle.get_text()
+    strip = randomisation_figure(
+        [cascading_randomisation(model, x, m) for m in ("visualbackprop", "gradient")], steps=3
+    )
+    assert len(strip.axes) == 2 * 4
+    (out,) = save_figure(strip, tmp_path / "strip")
+    assert out.name == "strip.png" and out.stat().st_size > 1000
