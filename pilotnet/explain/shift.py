@@ -166,9 +166,11 @@ def salient_classes(
     # Only ROI pixels can be salient: everything else is below any threshold.
     in_roi = np.full((h, w), -np.inf, np.float32)
     in_roi[y0:y1, x0:x1] = mask_frame[y0:y1, x0:x1]
-    grown = in_roi
+    grown: np.ndarray = in_roi
     if dilation_px > 0:
-        grown = cv2.dilate(in_roi, disk(int(dilation_px)))  # (H, W): max of the mask over the disk
+        grown = np.asarray(
+            cv2.dilate(in_roi, disk(int(dilation_px)))
+        )  # (H, W): max of the mask over the disk
     if threshold is not None:
         thr, basis = float(threshold), None
     elif salient_share is not None:

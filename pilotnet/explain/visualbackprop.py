@@ -65,13 +65,17 @@ class FeatureLevel:
     level: _Level
 
 
-def _level_of(m: nn.Module, pre_pad: tuple[int, int] = (0, 0)) -> _Level:
-    k, s = m.kernel_size, m.stride or m.kernel_size  # type: ignore[attr-defined]
-    pad = m.padding  # type: ignore[attr-defined]
-    k2 = (k, k) if isinstance(k, int) else tuple(k)
-    s2 = (s, s) if isinstance(s, int) else tuple(s)
-    p2 = (pad, pad) if isinstance(pad, int) else tuple(pad)
-    return _Level(k2, s2, (p2[0] + pre_pad[0], p2[1] + pre_pad[1]))  # type: ignore[arg-type]
+def _pair(v: int | tuple[int, ...]) -> tuple[int, int]:
+    return (v, v) if isinstance(v, int) else (int(v[0]), int(v[1]))
+
+
+def _level_of(
+    m: nn.Conv2d | nn.MaxPool2d | nn.AvgPool2d, pre_pad: tuple[int, int] = (0, 0)
+) -> _Level:
+    k = _pair(m.kernel_size)  # ints or int tuples for these layers
+    s = _pair(m.stride or m.kernel_size)
+    p = _pair(m.padding)  # type: ignore[arg-type]  # a str padding is refused by feature_levels
+    return _Level(k, s, (p[0] + pre_pad[0], p[1] + pre_pad[1]))
 
 
 def feature_levels(model: nn.Module) -> list[FeatureLevel]:
@@ -168,7 +172,7 @@ def upsample_ones(x: torch.Tensor, level: _Level, size: tuple[int, int]) -> torc
     Equal to ConvTranspose2d(1, 1, k, s, padding=p, output_padding=size - ((h-1)*s - 2p + k)) with
     weights 1, for any output padding, including the ones that public ports get wrong.
     """
-    a_h, a_wt = _deconv_matrices(level, tuple(x.shape[-2:]), size, x.device, x.dtype)
+    a_h, a_wt = _deconv_matrices(level, (x.shape[-2], x.shape[-1]), size, x.device, x.dtype)
     return _apply(a_h, a_wt, x)
 
 
@@ -206,6 +210,7 @@ class ModelPlan:
         batch 1, so for PilotNet only its feature chain is checked.
         """
         if self.direct:
+            assert isinstance(model, PilotNet)
             return (id(model.features), *map(id, model.features))
         return tuple(map(id, model.modules()))
 
