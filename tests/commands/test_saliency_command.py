@@ -98,7 +98,8 @@ def test_existing_outputs_need_overwrite_and_roi_in_pixels(tmp_path, small_jpeg,
     code, out, err = run([*argv, "--overwrite"], capsys)
     assert code == 0, err
     assert mine.read_bytes().startswith(b"\x89PNG")
-    assert "ROI (0, 80, 320, 176) px" in out  # pixels converted with the image's size
+    # printed as --roi takes it (left,top,width,height pixels): the --roi given, back
+    assert "ROI 0,80,320,96 px (left,top,width,height" in out
 
 
 def test_without_a_shipped_model_the_error_is_load_models(
@@ -128,15 +129,23 @@ def test_bad_inputs_are_one_line_errors_naming_the_file(tmp_path, small_jpeg, ca
             "nope.png: no such image",
         ),
         (["saliency", str(small_jpeg), "--model", "untrained", "--roi", "1,2"], "--roi 1,2"),
+        (["saliency", str(small_jpeg), "--model", str(fake)], f"{fake}: not a PilotNet checkpoint"),
+    ]:
+        code, _, err = run(argv, capsys)
+        assert code == 1, argv
+        assert len(err.strip().splitlines()) == 1 and needle in err, err
+    # Values the argument types refuse are usage errors: one line too, exit 2, before any work.
+    for argv, needle in [
         (["saliency", str(small_jpeg), "--model", "untrained", "--format", "gif"], "--format"),
         (
             ["saliency", str(small_jpeg), "--model", "untrained", "--class1-share", "1.5"],
             "--class1",
         ),
-        (["saliency", str(small_jpeg), "--model", str(fake)], f"{fake}: not a PilotNet checkpoint"),
     ]:
-        code, _, err = run(argv, capsys)
-        assert code == 1, argv
+        with pytest.raises(SystemExit) as exit_:
+            main(argv)
+        err = capsys.readouterr().err
+        assert exit_.value.code == 2, argv
         assert len(err.strip().splitlines()) == 1 and needle in err, err
 
 
