@@ -76,7 +76,7 @@ def signed_float(limit: float, unit: str = "") -> Callable[[str], float]:
 
 def int_range(lo: int, hi: int) -> Callable[[str], int]:
     """An integer in [lo, hi]."""
-    return bounded(int, lo, hi)
+    return bounded(int, lo, hi)  # type: ignore[return-value]  # kind=int parses to an int
 
 
 # Seeds feed numpy and torch generators, which take 0 .. 2**32 - 1 (numpy) and 2**63 - 1 (torch).

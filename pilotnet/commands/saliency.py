@@ -171,12 +171,12 @@ def run(args: argparse.Namespace) -> int:
         f"Class 1 slope {f.class1_rel:.3f}x, Class 2 slope {f.class2_rel:.3f}x the whole image's"
     )
     if args.compare:
-        from pilotnet.explain.shift import compare_methods, fidelity_table
+        from pilotnet.explain.shift import ShiftTestResult, compare_methods, fidelity_table
 
         others = [m for m in METHODS if m != r.method]
-        results = {r.method: r}
+        results: dict[str, ShiftTestResult] = {r.method: r}
         results.update(
-            compare_methods(
+            compare_methods(  # type: ignore[arg-type]  # Literal keys are str keys
                 model,
                 frame,
                 r.roi,

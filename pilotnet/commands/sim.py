@@ -118,6 +118,7 @@ def _frame(args: argparse.Namespace) -> int:
         check_output_file(p, args.overwrite)
     world = make_world(args.scenario, args.seed, args.s + 400.0)
     res = Renderer(world).render(world.pose(args.s, args.offset, args.yaw), args.s, 0.0)
+    assert res.labels is not None  # render() makes labels by default
     for path, img in ((out, res.image), (lab_out, colorize(res.labels))):
 
         def write_png(tmp: Path, path: Path = path, img=img) -> None:

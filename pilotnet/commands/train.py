@@ -309,7 +309,7 @@ def load_training_data(args: argparse.Namespace):
     # One log: hold out whole stretches of it rather than random frames (neighbours look alike).
     auto_segments = args.segment_s is None and len(paths) == 1 and not val_paths
     roi = None
-    sets = {"train": [], "val": []}
+    sets: dict[str, list] = {"train": [], "val": []}
     for kind, group in (("train", paths), ("val", val_paths)):
         for k, path in enumerate(group):
             with open_recording(path) as rec:

@@ -41,7 +41,7 @@ class2_rel near 0. Both are NaN when the whole-image slope is exactly zero (noth
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Literal
 
@@ -493,7 +493,7 @@ def compare_methods(
     return {m: shift_test(model, image, roi, method=m, **kwargs) for m in (methods or METHODS)}
 
 
-def fidelity_table(results: dict[str, ShiftTestResult]) -> str:
+def fidelity_table(results: Mapping[str, ShiftTestResult]) -> str:
     """A plain-text table of each method's fidelity score and how much of the frame is Class 1."""
     rows = results.items()
     lines = [f"{'method':<22} {'class1_rel':>10} {'class2_rel':>10} {'Class 1 of ROI':>14}"]

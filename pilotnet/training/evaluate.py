@@ -246,15 +246,15 @@ def summarize_slopes(
     c1: Sequence[float], c2: Sequence[float], whole: Sequence[float], method: str
 ) -> ShiftSummary:
     """Pool per-frame slopes: ratio of means, and the median of per-frame ratios."""
-    c1, c2, wh = (np.asarray(v, np.float64) for v in (c1, c2, whole))
+    a1, a2, wh = (np.asarray(v, np.float64) for v in (c1, c2, whole))
     mw = wh.mean() if len(wh) else math.nan
     ok = np.abs(wh) > 0
     with np.errstate(divide="ignore", invalid="ignore"):
-        r1 = float(np.median(c1[ok] / wh[ok])) if ok.any() else math.nan
-        r2 = float(np.median(c2[ok] / wh[ok])) if ok.any() else math.nan
+        r1 = float(np.median(a1[ok] / wh[ok])) if ok.any() else math.nan
+        r2 = float(np.median(a2[ok] / wh[ok])) if ok.any() else math.nan
     safe = mw if mw != 0 else math.nan
     return ShiftSummary(
-        float(c1.mean() / safe), float(c2.mean() / safe), r1, r2, float(mw), len(wh), method
+        float(a1.mean() / safe), float(a2.mean() / safe), r1, r2, float(mw), len(wh), method
     )
 
 

@@ -31,6 +31,10 @@ class SampleSet:
     group_names: list[str] = field(default_factory=list)  # name of each group id
     views: np.ndarray | None = None  # (N,) int8: VIEW_RECORDED, VIEW_SHIFTED or VIEW_SIDE_CAMERA
 
+    def _views(self) -> np.ndarray:
+        assert self.views is not None  # set by __post_init__
+        return self.views
+
     def __post_init__(self) -> None:
         n = len(self.labels)
         if self.views is None:
@@ -56,7 +60,7 @@ class SampleSet:
             self.weights[idx],
             self.groups[np.asarray(index, np.int64)],
             list(self.group_names),
-            self.views[np.asarray(index, np.int64)],
+            self._views()[np.asarray(index, np.int64)],
         )
 
     def recorded_only(self) -> SampleSet:
@@ -187,7 +191,7 @@ def camera_of(rec, mount_height_m: float | None = None, pitch_rad: float | None 
 
     meta = rec.metadata.get("pilotnet", {}) if hasattr(rec, "metadata") else {}
     text = meta.get("calibration")
-    d = {}
+    d: dict = {}
     if text:
         try:
             d = json.loads(text) if isinstance(text, str) else dict(text)

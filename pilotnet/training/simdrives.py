@@ -135,7 +135,7 @@ def world_samples(
                 ok, buf = cv2.imencode(
                     ".jpg", img[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality]
                 )
-                img = cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1]
+                img = np.asarray(cv2.imdecode(buf, cv2.IMREAD_COLOR))[..., ::-1]
             frames.append(img)
             labels.append(lane_label(kappa, d, psi, v))
             views.append(kind)
@@ -185,6 +185,7 @@ def drive_world(
     device = next(model.parameters()).device
     offsets, steering = [], []
     while not sim.done and sim.distance < distance_m - 1e-9:
+        assert step.frame is not None  # the simulation renders
         kappa = float(model(to_network_input(step.frame, roi).to(device))[0, 0])  # 1/m, left +
         steering.append(kappa)
         step = sim.step(kappa)

@@ -160,6 +160,7 @@ def fold_output_scale(model: PilotNet, factor: float) -> PilotNet:
     (a power of two, so folding and unfolding are exact), so every file predicts 1/r in 1/m.
     """
     last = model.head[-1]
+    assert isinstance(last, nn.Linear)
     with torch.no_grad():
         last.weight.mul_(factor)
         last.bias.mul_(factor)
@@ -232,7 +233,10 @@ def activation_penalty(maps: list[torch.Tensor], weight: float) -> torch.Tensor:
     Each layer's mean counts the same, whatever its size. Too strong a weight silences layers
     (`silent_layers`).
     """
-    return weight * sum(a.mean() for a in maps)  # maps: (B, 24, 31, 98) ... (B, 64, 1, 18)
+    # Summed in order from a zero tensor: the same arithmetic as the shipped recipe's plain sum.
+    return weight * sum(
+        (a.mean() for a in maps), torch.zeros(())
+    )  # maps: (B, 24, 31, 98) ... (B, 64, 1, 18)
 
 
 @dataclass
@@ -305,7 +309,7 @@ def _step(run: _Run, train_set: SampleSet, weights: torch.Tensor, loss_fn: nn.Mo
         pred, maps = model.forward_with_features(x)
         penalty = activation_penalty(maps, cfg.activation_l1)
     else:
-        pred, penalty = model(x), 0.0
+        pred, penalty = model(x), torch.zeros(())
     loss = loss_fn(pred, y * cfg.label_scale)  # (B, 1) in training units
     opt.zero_grad(set_to_none=True)
     (loss + penalty).backward()
