@@ -112,6 +112,7 @@ class Gate:
     async def check(self, live: dict, conn) -> None:
         raw = live.get(conn.client_id)
         request = getattr(raw, "request", None)
+        reason: str | None
         if request is None:
             reason = "no handshake request to check"
         else:
@@ -130,7 +131,7 @@ def install(server: viser.ViserServer, policy: Callable[[], AccessPolicy]) -> Ga
     ws = getattr(server, "_websock_server", None)
     callbacks = getattr(ws, "_client_connect_cb", None)
     live = getattr(ws, "_live_connections", None)
-    if not isinstance(callbacks, list) or not isinstance(live, dict):
+    if ws is None or not isinstance(callbacks, list) or not isinstance(live, dict):
         raise RuntimeError(
             f"viser {viser.__version__} has changed its websocket server (app/access.py knows "
             "1.1.1): the explorer will not serve without its Origin check"

@@ -16,7 +16,7 @@ import torch
 
 from pilotnet.explain.visualbackprop import VisualBackPropResult, visual_backprop
 from pilotnet.model.preprocess import Roi, crop_resize, mask_to_frame, roi_to_network_input
-from pilotnet.options import DEFAULT_METHOD
+from pilotnet.options import DEFAULT_METHOD, Method
 
 
 @dataclass
@@ -28,7 +28,7 @@ class FrameAnalysis:
     roi_rgb: np.ndarray  # uint8 (66, 200, 3) what the network sees, still RGB
     x: torch.Tensor  # float (1, 3, 66, 200) YUV network input
     prediction: float  # 1/m
-    method: str
+    method: Method
     mask: np.ndarray  # float (66, 200) saliency of `method`
     vbp: VisualBackPropResult  # levels for the Figure 3 panel (always VisualBackProp)
 
@@ -68,7 +68,9 @@ class Analyzer:
         with torch.no_grad():
             return self.model(x)[:, 0].numpy().astype(np.float64)
 
-    def analyse(self, frame: np.ndarray, roi: Roi, method: str = DEFAULT_METHOD) -> FrameAnalysis:
+    def analyse(
+        self, frame: np.ndarray, roi: Roi, method: Method = DEFAULT_METHOD
+    ) -> FrameAnalysis:
         # The ROI crop once (INTER_AREA shrinking is a third of this call), then YUV from it.
         roi_rgb = crop_resize(frame, roi)  # (66, 200, 3) RGB
         x = roi_to_network_input(roi_rgb)  # (1, 3, 66, 200), the same as to_network_input(frame)

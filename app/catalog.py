@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,7 +37,7 @@ class RecordingInfo:
         return f"{self.name} (unreadable)" if self.error else self.name
 
 
-def find_recordings(paths: list[str | os.PathLike]) -> list[Path]:
+def find_recordings(paths: Sequence[str | os.PathLike]) -> list[Path]:
     """The `.mcap` files among `paths` (files as given, folders searched), in a stable order."""
     found: list[Path] = []
     for p in map(Path, paths):
@@ -70,7 +71,7 @@ def describe(path: Path) -> RecordingInfo:
     return info
 
 
-def build_catalog(paths: list[str | os.PathLike]) -> list[RecordingInfo]:
+def build_catalog(paths: Sequence[str | os.PathLike]) -> list[RecordingInfo]:
     infos = [describe(p) for p in find_recordings(paths)]
     # Two logs of the same name in different folders get their parent folder in the label.
     names = [i.name for i in infos]

@@ -98,7 +98,8 @@ class Controls:
         method = inputs.choice(self.w.method.value, self.w.method.options)
         if method is None:  # not a method this explorer has: the dropdown goes back
             with self.quietly():
-                self.w.method.value = self.tab.snapshot().method
+                # viser defines `value`'s setter apart from its getter: mypy sees no setter.
+                self.w.method.value = self.tab.snapshot().method  # type: ignore[misc]
             return
         self.tab.update(method=method)
 
@@ -205,13 +206,14 @@ class Controls:
         if info is None or info.log_roi is not None:
             return  # the log's own ROI is not editable
         w = self.w
-        values = [inputs.slider(h) for h in (w.roi_left, w.roi_top, w.roi_width, w.roi_height)]
-        if any(v is None for v in values):
+        left, top, width, height = (
+            inputs.slider(h) for h in (w.roi_left, w.roi_top, w.roi_width, w.roi_height)
+        )
+        if left is None or top is None or width is None or height is None:
             self._show_roi(self.tab.snapshot().roi_override)  # refused: back to the ROI in force
             return
-        left, top = values[0], values[1]
-        width = min(values[2], 1.0 - left)
-        height = min(values[3], 1.0 - top)
+        width = min(width, 1.0 - left)
+        height = min(height, 1.0 - top)
         try:
             self.tab.update(roi_override=Roi(left, top, width, height))
         except ValueError:

@@ -25,6 +25,7 @@ from app.shiftview import CurveRequest, CurveWorker
 from app.state import Rendered, TabState
 from app.threads import run_in_background_priority
 from app.widgets import FIGURE_FORMATS, FIGURE_LABELS, Widgets
+from pilotnet.options import Method
 
 
 class ExportCancelled(Exception):
@@ -78,8 +79,8 @@ class Downloads:
 
     def export_paper_figure(self, client: viser.ClientHandle | None) -> None:
         target = client or self.client
-        a, s = self.rendered.analysis, self.rendered.state
-        if a is None or s is None:
+        a, s, key = self.rendered.analysis, self.rendered.state, self.rendered.key
+        if a is None or s is None or key is None:  # the key is set with the analysis
             target.add_notification(
                 "Nothing to export yet", "The monitor has not rendered.", auto_close_seconds=4
             )
@@ -90,7 +91,7 @@ class Downloads:
             target.add_notification("Nothing exported", "Unknown figure or format.", color="red")
             return
         threshold = None if s.auto_threshold else s.threshold
-        res = self.curves.get(CurveRequest(self.rendered.key, threshold, s.dilation_px))
+        res = self.curves.get(CurveRequest(key, threshold, s.dilation_px))
         note = target.add_notification(
             "Exporting", f"{kind} as {fmt} ...", loading=True, with_close_button=False
         )
@@ -139,7 +140,7 @@ class Downloads:
         )
         self._thread.start()
 
-    def _run_export(self, kind: str, info: RecordingInfo, lo: int, hi: int, method: str) -> None:
+    def _run_export(self, kind: str, info: RecordingInfo, lo: int, hi: int, method: Method) -> None:
         run_in_background_priority()
         bar = self.w.progress
         bar.value, bar.visible, bar.animated = 0.0, True, True

@@ -6,7 +6,8 @@ is kept for the report figures, where quality matters more than 30 frames per se
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import cast
 
 import cv2
 import numpy as np
@@ -22,6 +23,11 @@ CLASS1 = (40, 110, 255)  # the paper's Figure 8: blue Class 1, red Class 2, yell
 CLASS2 = (230, 40, 40)
 WHOLE = (240, 200, 0)
 LIT = (40, 255, 120)  # salient pixels: a green-cyan, distinct from the ROI's pure green
+
+# OpenCV's stubs give cv2.min and cv2.max only (array, array) signatures; the binding also takes
+# a scalar second operand, as cv::min(const Mat&, double) does, which is what clamps here.
+_min_scalar = cast(Callable[[np.ndarray, float], np.ndarray], cv2.min)
+_max_scalar = cast(Callable[[np.ndarray, float], np.ndarray], cv2.max)
 
 
 def canvas(height: int, width: int, color: tuple[int, int, int] = BACKGROUND) -> np.ndarray:
@@ -77,9 +83,10 @@ def overlay_mask(rgb: np.ndarray, mask: np.ndarray, strength: float = 0.85) -> n
     0.55 * rgb * (1 - w) + LIT * w. One OpenCV blend instead of float32 numpy temporaries: the
     monitor does this twice per frame, and it was half of composing one.
     """
-    w = cv2.min(cv2.max(np.asarray(mask, np.float32), 0.0), 1.0) * strength  # (H, W)
+    w = _min_scalar(_max_scalar(np.asarray(mask, np.float32), 0.0), 1.0) * strength  # (H, W)
     base = cv2.convertScaleAbs(rgb, alpha=0.55)
-    lit = canvas(*base.shape[:2], LIT)
+    height, width = base.shape[:2]
+    lit = canvas(height, width, LIT)
     return cv2.blendLinear(base, lit, 1.0 - w, w)
 
 

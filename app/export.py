@@ -26,6 +26,7 @@ from app.monitor import FrameInfo
 from pilotnet.atomic import check_not_input, write_atomically
 from pilotnet.errors import PilotNetError
 from pilotnet.model.roi import Roi
+from pilotnet.options import Method
 
 Progress = Callable[[int, int], None]  # (done, total)
 FIGURE_KINDS = (
@@ -94,7 +95,7 @@ def monitor_frame(
     i: int,
     analyzer: Analyzer,
     roi: Roi,
-    method: str,
+    method: Method,
     name: str,
     failed: list[PilotNetError] | None = None,
 ) -> np.ndarray:
@@ -120,7 +121,7 @@ def export_video(
     model: torch.nn.Module,
     start: int = 0,
     end: int | None = None,
-    method: str = DEFAULT_METHOD,
+    method: Method = DEFAULT_METHOD,
     fps: float | None = None,
     overwrite: bool = False,
     progress: Progress | None = None,
@@ -197,6 +198,7 @@ def write_h264(path: Path, images, rate: float) -> int:
             if (img.shape[1], img.shape[0]) != size:
                 img = _fit(img, size)
             frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")
+            assert stream is not None  # added with the first frame's size
             container.mux(stream.encode(frame))
             count += 1
         if stream is not None:
@@ -226,7 +228,7 @@ def export_analysed(
     model: torch.nn.Module,
     start: int = 0,
     end: int | None = None,
-    method: str = DEFAULT_METHOD,
+    method: Method = DEFAULT_METHOD,
     overwrite: bool = False,
     progress: Progress | None = None,
     limits=None,
@@ -279,7 +281,7 @@ def export_analysed(
 
 
 def _write_analysed_frames(
-    w, rec, frames: range, roi, analyzer: Analyzer, method: str, progress: Progress | None
+    w, rec, frames: range, roi, analyzer: Analyzer, method: Method, progress: Progress | None
 ) -> list[PilotNetError]:
     """Analyse and write each frame; the frames that could not be read are returned, not written."""
     failed: list[PilotNetError] = []
@@ -297,7 +299,9 @@ def _write_analysed_frames(
     return failed
 
 
-def _write_analysed_frame(w, frame, encoded: bytes | None, a: FrameAnalysis, method: str) -> None:
+def _write_analysed_frame(
+    w, frame, encoded: bytes | None, a: FrameAnalysis, method: Method
+) -> None:
     """One frame of an analysed log: the camera frame, the prediction, the mask, the overlay."""
     t = int(frame.timestamp_ns)
     w.add_frame(t, encoded or frame.image, steering=frame.steering)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import concurrent.futures
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -20,11 +20,14 @@ from app.state import CameraKey, FrameKey, ViewState
 from pilotnet.errors import PilotNetError
 from pilotnet.model.roi import Roi
 
+if TYPE_CHECKING:
+    from pilotnet.logs.reader import Frame
+
 
 class Prepared(NamedTuple):
     """A frame ready to show: what was read, what the network made of it, and the monitor."""
 
-    frame: object  # pilotnet.logs.reader.Frame
+    frame: Frame
     analysis: FrameAnalysis
     monitor: np.ndarray
     text: str  # the time text beside the Frame slider

@@ -48,12 +48,11 @@ class GroundCamera:
         if not isinstance(cal, dict):
             return cls.default(width, height)
         try:
-            k = cal.get("K")
-            fx, fy, cx, cy = (
-                (cal["fx"], cal["fy"], cal["cx"], cal["cy"])
-                if "fx" in cal
-                else (k[0], k[4], k[2], k[5])
-            )
+            if "fx" in cal:
+                fx, fy, cx, cy = cal["fx"], cal["fy"], cal["cx"], cal["cy"]
+            else:
+                k = cal["K"]  # neither: a KeyError, and the default camera
+                fx, fy, cx, cy = k[0], k[4], k[2], k[5]
             sx = width / float(cal.get("width") or width)
             sy = height / float(cal.get("height") or height)
             return cls(

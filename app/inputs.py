@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Collection
+from typing import TypeVar
+
+S = TypeVar("S", bound=str)
 
 
 def number(value: object, lo: float, hi: float) -> float | None:
@@ -28,9 +31,12 @@ def slider(handle, hi: float | None = None) -> float | None:
     return number(handle.value, handle.min, max(handle.min, top))
 
 
-def choice(value: object, options: Collection[str]) -> str | None:
-    """`value` when it is one of `options`, else None."""
-    return value if isinstance(value, str) and value in options else None
+def choice(value: object, options: Collection[S]) -> S | None:
+    """`value` when it is one of `options` (typed as they are: a `Literal` for a dropdown of
+    `pilotnet.options` values), else None."""
+    if not isinstance(value, str):
+        return None
+    return next((o for o in options if o == value), None)  # the option itself: typed as `options`
 
 
 def index_range(value: object, last: int) -> tuple[int, int] | None:

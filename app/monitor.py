@@ -7,7 +7,7 @@ Pure numpy/OpenCV: no viser, no torch beyond reading tensors.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -277,9 +277,9 @@ def compose_shift(
     test_image: np.ndarray,
     class1_outline: np.ndarray | None,
     steering: float,
-    shifts: Sequence[float] | None,
+    shifts: Sequence[float] | np.ndarray | None,
     curves: dict[str, np.ndarray] | None,
-    current: dict[str, float],
+    current: Mapping[str, float],
     caption: str,
     width: int = WIDTH,
     pending_text: str = "computing the steering-vs-shift curves ...",

@@ -13,6 +13,7 @@ import time
 import traceback
 from typing import NamedTuple
 
+import numpy as np
 import torch
 import viser
 
@@ -84,7 +85,7 @@ class PanelWorker:
         self.scene_key: FrameKey | None = None
         self._scene_time = 0.0
         self._class1_key: CurveRequest | None = None
-        self._class1 = None
+        self._class1: np.ndarray | None = None
         self._thread = threading.Thread(
             target=self._run, name=f"panels-{client.client_id}", daemon=True
         )

@@ -12,6 +12,7 @@ import collections
 import threading
 import time
 import traceback
+from typing import TYPE_CHECKING
 
 import viser
 
@@ -22,6 +23,9 @@ from app.panels import PanelJob, PanelWorker
 from app.state import FrameKey, Rendered, TabState, ViewState
 from app.widgets import Widgets
 from pilotnet.errors import PilotNetError
+
+if TYPE_CHECKING:
+    from pilotnet.logs.reader import Frame
 
 # The time text beside "Frame" follows at most this often while frames change quickly (playback,
 # scrubbing); the readout strip inside the monitor image is always current. Each markdown update
@@ -78,7 +82,7 @@ class MonitorWorker:
         self.client = client
         self._warn = warn  # (reason, title): told once per reason
         self.shown_key: FrameKey | None = None  # what the monitor shows (None: a placeholder)
-        self._frame = None  # the frame of `rendered.analysis`
+        self._frame: Frame | None = None  # the frame of `rendered.analysis`
         self._render_started = 0.0
         self._next_tick = 0.0
         # Server-side timings (ms) for the benchmark: input -> monitor pushed, and compute only.

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -29,7 +30,7 @@ class Shared:
     @classmethod
     def build(
         cls,
-        paths: list[str | os.PathLike],
+        paths: Sequence[str | os.PathLike],
         model: torch.nn.Module,
         model_label: str = "",
         cache_mb: int = 512,

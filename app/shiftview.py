@@ -31,6 +31,7 @@ from pilotnet.explain.shift import (
     translate,
 )
 from pilotnet.model.preprocess import Roi, crop_resize, to_network_input
+from pilotnet.options import Fill, Method
 
 
 @dataclass(frozen=True)
@@ -107,7 +108,7 @@ def shifted_test_image(
     class1_shift: int,
     class2_shift: int,
     whole_shift: int,
-    fill: str = "inpaint",
+    fill: Fill = "inpaint",
 ) -> tuple[np.ndarray, np.ndarray]:
     """The frame with Class 1 moved, then Class 2 moved, then everything moved (frame pixels, x).
 
@@ -180,7 +181,7 @@ class CurveWorker:
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._closed = False
-        self._pending: tuple[CurveRequest, np.ndarray, Roi, str] | None = None
+        self._pending: tuple[CurveRequest, np.ndarray, Roi, Method] | None = None
         self.store = store or CurveStore()
         self.computed = 0  # requests this worker computed itself (the rest came from the store)
         self._thread = threading.Thread(target=self._run, name="shift-curves", daemon=True)
@@ -190,7 +191,7 @@ class CurveWorker:
         """The result (or an error message) for `req`, or None while it is being computed."""
         return self.store.get(req)
 
-    def request(self, req: CurveRequest, frame: np.ndarray, roi: Roi, method: str) -> None:
+    def request(self, req: CurveRequest, frame: np.ndarray, roi: Roi, method: Method) -> None:
         with self._lock:
             if self.store.get(req) is not None or (self._pending and self._pending[0] == req):
                 return
@@ -234,7 +235,7 @@ class CurveWorker:
             self._compute(req, frame, roi, method)
             self._on_done()
 
-    def _compute(self, req: CurveRequest, frame: np.ndarray, roi: Roi, method: str) -> None:
+    def _compute(self, req: CurveRequest, frame: np.ndarray, roi: Roi, method: Method) -> None:
         """Run the test for `req` and store its result; a test cut short by `close` stores none
         (the tabs waiting for it are released and ask again)."""
         try:

@@ -14,7 +14,7 @@ import numpy as np
 from app.analysis import FrameAnalysis
 from app.catalog import RecordingInfo
 from pilotnet.model.roi import Roi
-from pilotnet.options import DEFAULT_METHOD
+from pilotnet.options import DEFAULT_METHOD, Method
 
 
 class FrameKey(NamedTuple):
@@ -22,7 +22,7 @@ class FrameKey(NamedTuple):
 
     recording: int  # index into the catalog
     frame: int
-    method: str
+    method: Method
     roi: Roi
 
 
@@ -40,7 +40,7 @@ class ViewState:
 
     recording: int = 0  # index into the catalog
     frame: int = 0
-    method: str = DEFAULT_METHOD
+    method: Method = DEFAULT_METHOD
     playing: bool = False
     fps: float = 10.0
     class1_shift: int = 0  # network pixels

@@ -65,7 +65,7 @@ def clean_stale_temporaries(path: Path, now: float | None = None) -> list[Path]:
     `path` named the older way (no process id) go only when old."""
     path = Path(path)
     old_style, now = _old_temporary_pattern(path.name), time.time() if now is None else now
-    removed = []
+    removed: list[Path] = []
     try:
         entries = list(os.scandir(path.parent))
     except OSError:
@@ -114,8 +114,9 @@ def temporary_folder_beside(path: Path) -> Path:
     return tmp
 
 
-def write_atomically(path: Path, write: Callable[[Path], None], suffix: str = ".tmp") -> Path:
-    """Call `write(tmp)` to fill a temporary file, then rename it onto `path`.
+def write_atomically(path: Path, write: Callable[[Path], object], suffix: str = ".tmp") -> Path:
+    """Call `write(tmp)` to fill a temporary file, then rename it onto `path` (what it returns is
+    ignored: `Path.write_text` and the like return a count).
 
     `suffix` is the temporary's extension, for writers that choose the format by it (cv2.imwrite).
     """

@@ -8,7 +8,7 @@ Every value set is a `Literal` type, with its values as a tuple (`typing.get_arg
 
 from __future__ import annotations
 
-from typing import Literal, TypeVar, cast, get_args
+from typing import Literal, TypeVar, get_args
 
 from pilotnet.errors import PilotNetError
 
@@ -46,4 +46,4 @@ def check_choice(value: object, choices: tuple[C, ...], what: str) -> C:
     """`value` as one of `choices`, or ChoiceError naming `what` and every allowed value."""
     if not isinstance(value, str) or value not in choices:
         raise ChoiceError(f"{what} must be one of {', '.join(choices)}, not {value!r}")
-    return cast(C, value)
+    return value  # narrowed to C by the `in choices` test

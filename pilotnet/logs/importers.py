@@ -334,6 +334,7 @@ def read_steering_csv(
         raise RecordingError(
             f"{path}: no steering column (inverse_turning_radius, curvature, road_wheel_angle, steering_wheel_angle or steering); columns: {', '.join(cols)}"
         )
+    assert unit is not None  # every steering column has a unit, "steering" the one given
     tcol = next((c for c in ("timestamp_ns", "time_s", "t") if c in cols), None)
     if tcol is None and "frame" not in cols:
         raise RecordingError(

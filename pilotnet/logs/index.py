@@ -671,7 +671,12 @@ class McapIndex:
 
     def _definition(self, op: int, body: bytes, where: str) -> None:
         """Add a schema, channel or metadata record; a damaged one is skipped with a warning."""
-        names = {Opcode.SCHEMA: "schema", Opcode.CHANNEL: "channel", Opcode.METADATA: "metadata"}
+        # Keyed by int, as `op` comes: an Opcode (an IntEnum) hashes as its value.
+        names: dict[int, str] = {
+            Opcode.SCHEMA: "schema",
+            Opcode.CHANNEL: "channel",
+            Opcode.METADATA: "metadata",
+        }
         try:
             stream = ReadDataStream(BytesIO(body))
             if op == Opcode.SCHEMA:
@@ -899,7 +904,7 @@ class McapIndex:
                 self._decoders[cid] = dec
                 return dec
         builtin = BUILTIN_ROS2_MSGDEFS.get(normalize_schema_name(schema.name)) if schema else None
-        if builtin and ch.message_encoding == "cdr" and schema.encoding != "ros2msg":
+        if builtin and schema and ch.message_encoding == "cdr" and schema.encoding != "ros2msg":
             # Same id, our definition: the factory's per-id cache stays consistent in this file.
             stand_in = Schema(
                 id=schema.id, name=schema.name, encoding="ros2msg", data=builtin.encode()

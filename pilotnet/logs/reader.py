@@ -143,7 +143,8 @@ class Recording:
         return CAMERA_KINDS.get(normalize_schema_name(self.topics[topic].schema_name))
 
     def _pick_camera(self, camera_topic: str | None) -> None:
-        cams = [t for t in self.topics if self._kind(t) is not None]
+        kinds = {t: k for t in self.topics if (k := self._kind(t)) is not None}
+        cams = list(kinds)
         self.camera_topics = sorted(cams)
         meta = self.metadata.get(METADATA_NAME, {})
         if camera_topic is not None:
@@ -201,7 +202,7 @@ class Recording:
                 f"camera {chosen}: {why}; others: {', '.join(c for c in self.camera_topics if c != chosen)}"
             )
         self._camera = self.topics[chosen]
-        self._camera_kind = self._kind(chosen)
+        self._camera_kind = kinds[chosen]
         if len(self._camera) == 0:
             raise RecordingError(f"{self.path}: camera topic {chosen} has no messages")
         if self.truncated:
@@ -225,7 +226,8 @@ class Recording:
         self, steering_topic, steering_unit, vehicle, wheelbase_m, steering_ratio
     ) -> None:
         meta = self.metadata.get(METADATA_NAME, {})
-        candidates = [t for t in self.topics if self._steering_kind(t) is not None]
+        kinds = {t: k for t in self.topics if (k := self._steering_kind(t)) is not None}
+        candidates = list(kinds)
         self.steering_topics = sorted(candidates)
         if steering_topic is not None:
             if steering_topic not in self.topics:
@@ -239,7 +241,7 @@ class Recording:
             order = ["pilotnet", "ackermann_stamped", "ackermann", "dbw", "float", "json"]
             chosen = min(
                 candidates,
-                key=lambda t: (order.index(self._steering_kind(t)), -len(self.topics[t]), t),
+                key=lambda t: (order.index(kinds[t]), -len(self.topics[t]), t),
             )
         else:
             chosen = None
@@ -512,9 +514,10 @@ class Recording:
         value, u = found
         return to_inverse_radius(value, u if unit == "json" else unit, v)
 
-    def _steering_sample(self, j: int) -> float:
+    def _steering_sample(self, idx: TopicIndex, j: int) -> float:
+        """Steering message j of `idx`, the steering topic's index, in 1/m (NaN when unreadable)."""
         try:
-            _, msg = self._log.message(self._steering_idx, j)
+            _, msg = self._log.message(idx, j)
             return self._steering_value(msg)
         except RecordingError:
             raise
@@ -538,7 +541,7 @@ class Recording:
         if self._steering_idx is None:
             return np.zeros(0, np.int64), np.zeros(0)
         idx = self._steering_idx
-        vals = np.array([self._steering_sample(j) for j in range(len(idx))], np.float64)
+        vals = np.array([self._steering_sample(idx, j) for j in range(len(idx))], np.float64)
         return idx.times_ns, vals
 
     @property
@@ -563,7 +566,7 @@ class Recording:
         idx, t = self._steering_idx, self._camera.times_ns[start:stop]
         j0 = max(0, int(np.searchsorted(idx.times_ns, t[0], side="right")) - 2)
         j1 = min(len(idx), int(np.searchsorted(idx.times_ns, t[-1], side="right")) + 2)
-        vals = np.array([self._steering_sample(j) for j in range(j0, j1)], np.float64)
+        vals = np.array([self._steering_sample(idx, j) for j in range(j0, j1)], np.float64)
         return align_steering(t, idx.times_ns[j0:j1], vals, self._max_gap_ns)
 
     def steering_at(self, i: int) -> float | None:
@@ -577,7 +580,7 @@ class Recording:
         idx, t = self._steering_idx, int(self._camera.times_ns[i])
         j = int(np.searchsorted(idx.times_ns, t, side="right"))
         near = [x for x in (j - 2, j - 1, j, j + 1) if 0 <= x < len(idx)]
-        vals = [self._steering_sample(x) for x in near]
+        vals = [self._steering_sample(idx, x) for x in near]
         s = align_steering(np.array([t]), idx.times_ns[near], np.array(vals), self._max_gap_ns)[0]
         return None if math.isnan(s) else float(s)
 
@@ -615,6 +618,7 @@ class Recording:
         j = self.message_index(topic, i, tolerance_s)
         if j is None:
             return None
+        assert kind is not None  # a topic not in the log was refused by message_index
         return self._image(self.topics[topic], kind, j, unchanged)
 
     def labels(self, i: int) -> np.ndarray | None:
