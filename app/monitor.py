@@ -172,7 +172,7 @@ def compose_monitor(
     a: FrameAnalysis, camera: GroundCamera, info: FrameInfo, width: int = WIDTH
 ) -> np.ndarray:
     """The in-car monitor (paper Fig. 5 and 6): camera with ROI and paths, readouts, salient objects."""
-    method = LABELS.get(a.method, a.method)  # type: ignore[call-overload]  # a.method is a str from the tab
+    method = LABELS.get(a.method, a.method)
     rows = [
         readout_strip(a.prediction, info, width),
         label_bar(f"Salient objects ({method})", width, "ROI (network input) | mask on the frame"),
