@@ -60,5 +60,20 @@ def help_html() -> str:
     return read_text("help.md")
 
 
+# The logo, kept here rather than in static/logo.svg: its text is given a length (textLength)
+# inside the view box, so no font on the client can run it past the edge and clip it.
+LOGO_SVG = (
+    '<svg xmlns="http://www.w3.org/2000/svg" width="180" height="32" viewBox="0 0 180 32">'
+    '<rect x="1" y="4" width="34" height="24" rx="3" fill="#1e2126" stroke="#00ff00"'
+    ' stroke-width="2"/>'
+    '<path d="M8 26 L16 12 L20 12 L28 26" fill="none" stroke="#ffffff" stroke-width="2"/>'
+    '<path d="M18 26 C18 20 20 16 24 12" fill="none" stroke="#ffaa00" stroke-width="2"/>'
+    '<text x="42" y="22" textLength="130" lengthAdjust="spacingAndGlyphs"'
+    ' font-family="sans-serif" font-size="15" fill="#2a7d2a" font-weight="bold">'
+    "PilotNet explorer</text></svg>"
+)
+
+
 def logo_url() -> str:
-    return data_url("logo.svg")
+    payload = base64.b64encode(LOGO_SVG.encode("utf-8")).decode("ascii")
+    return f"data:image/svg+xml;base64,{payload}"

@@ -62,6 +62,23 @@ def text_width(s: str, scale: float = 0.55, thickness: int = 1) -> int:
     return cv2.getTextSize(s, FONT, scale, thickness)[0][0]
 
 
+def fit_text(s: str, max_width: int, scale: float = 0.55, thickness: int = 1) -> str:
+    """`s` if it fits in `max_width` pixels, else its start and end around "...": a long file
+    name keeps its date and extension."""
+    if text_width(s, scale, thickness) <= max_width:
+        return s
+    lo, hi = 0, len(s)  # the most characters kept that still fit
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        head, tail = s[: (mid + 1) // 2], s[len(s) - mid // 2 :] if mid // 2 else ""
+        if text_width(f"{head}...{tail}", scale, thickness) <= max_width:
+            lo = mid
+        else:
+            hi = mid - 1
+    head, tail = s[: (lo + 1) // 2], s[len(s) - lo // 2 :] if lo // 2 else ""
+    return f"{head}...{tail}"
+
+
 def resize(img: np.ndarray, width: int, height: int, nearest: bool = False) -> np.ndarray:
     interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
     return cv2.resize(img, (width, height), interpolation=interp)

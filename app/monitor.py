@@ -120,10 +120,16 @@ def readout_strip(
         draw.text(strip, f"driver    {steering_text(info.driver)}", (10, 46), 0.58, draw.DRIVER)
     else:
         draw.text(strip, "driver    (no steering in this log)", (10, 46), 0.58, draw.DIM)
-    t = f"{info.recording}  {frame_text(info.index, info.count)}  t = {info.time_s:.2f} s"
-    draw.text(strip, t, (10, 68), 0.45, draw.DIM)
     # Bar: the centre is straight ahead, each side full scale at |1/r| = full_scale (r = 20 m).
     bx0, bx1, by = width - 380, width - 20, 30
+    note = "path: assumed camera"
+    note_x = bx0 - 20 - draw.text_width(note, 0.42)
+    # The bottom line shares its rows with the bar's labels and the note: a long recording name
+    # is shortened to end before them.
+    rest = f"  {frame_text(info.index, info.count)}  t = {info.time_s:.2f} s"
+    room = (note_x if info.camera_assumed else bx0) - 12 - 10 - draw.text_width(rest, 0.45)
+    name = draw.fit_text(info.recording, max(0, room), 0.45)
+    draw.text(strip, name + rest, (10, 68), 0.45, draw.DIM)
     cx = (bx0 + bx1) // 2
     cv2.rectangle(strip, (bx0, by - 10), (bx1, by + 10), (70, 72, 80), -1)
     cv2.line(strip, (cx, by - 16), (cx, by + 16), draw.TEXT, 1)
@@ -138,8 +144,7 @@ def readout_strip(
     draw.text(strip, "right", (bx1 - draw.text_width("right", 0.42), by + 30), 0.42, draw.DIM)
     draw.text(strip, f"|1/r| {full_scale:g}", (cx - 30, by + 30), 0.42, draw.DIM)
     if info.camera_assumed:
-        note = "path: assumed camera"
-        draw.text(strip, note, (bx0 - 20 - draw.text_width(note, 0.42), 68), 0.42, draw.DIM)
+        draw.text(strip, note, (note_x, 68), 0.42, draw.DIM)
     return strip
 
 
@@ -213,6 +218,7 @@ def compose_layers(a: FrameAnalysis, step: int, width: int = WIDTH) -> np.ndarra
     gap = 8
     cw = (width - gap) // 2
     rows = [
+        label_bar(build_up_caption(step, n), width),
         np.concatenate(
             [
                 label_bar("Averaged feature map (VisualBackProp)", cw),
@@ -220,7 +226,7 @@ def compose_layers(a: FrameAnalysis, step: int, width: int = WIDTH) -> np.ndarra
                 label_bar("Intermediate mask", cw),
             ],
             axis=1,
-        )
+        ),
     ]
     for level in range(n - 1, -1, -1):  # top (conv5) first, as the build-up runs
         avg = a.vbp.averaged[level][0, 0].numpy()
@@ -229,9 +235,11 @@ def compose_layers(a: FrameAnalysis, step: int, width: int = WIDTH) -> np.ndarra
         left = draw.resize(draw.gray_map(avg), cw, hh, nearest=True)
         reached = (n - 1 - level) < step or (level == n - 1)
         done = (n - 1 - level) < step
-        right = (
-            draw.resize(draw.gray_map(inter), cw, hh, nearest=True) if done else draw.canvas(hh, cw)
-        )
+        if done:
+            right = draw.resize(draw.gray_map(inter), cw, hh, nearest=True)
+        else:  # says when it comes, so an empty cell reads as "not yet", not as missing
+            right = draw.canvas(hh, cw)
+            draw.text(right, f"at step {n - level}", (6, min(hh - 4, 14)), 0.4, draw.DIM)
         if not reached:
             left = (left * 0.35).astype(np.uint8)
         name = LAYER_NAMES[level] if level < len(LAYER_NAMES) else f"conv{level + 1}"
@@ -260,6 +268,19 @@ def compose_layers(a: FrameAnalysis, step: int, width: int = WIDTH) -> np.ndarra
     rows.append(np.concatenate([over, draw.canvas(final_h, gap), mask_img], axis=1))
     out = np.concatenate([r if r.shape[1] == width else _pad_width(r, width) for r in rows], axis=0)
     return out
+
+
+def build_up_caption(step: int, n: int = len(LAYER_NAMES)) -> str:
+    """What the Layers panel shows at build-up `step` (0 to n), as its caption says."""
+    top = LAYER_NAMES[n - 1] if n <= len(LAYER_NAMES) else f"conv{n}"
+    if step <= 0:
+        what = f"{top}'s averaged map only, no mask yet"
+    elif step < n:
+        lowest = LAYER_NAMES[n - step] if n - step < len(LAYER_NAMES) else f"conv{n - step + 1}"
+        what = f"intermediate masks from {top} down to {lowest}"
+    else:
+        what = "all intermediate masks and the final mask"
+    return f"Build-up step {step} of {n}: {what}"
 
 
 def _pad_width(img: np.ndarray, width: int) -> np.ndarray:

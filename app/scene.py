@@ -25,6 +25,16 @@ PX_PER_M = 8
 # Where a tab's 3D view starts: behind and above the car, looking down the road.
 CAMERA_POSITION = (-12.0, 0.0, 30.0)
 CAMERA_LOOK_AT = (20.0, 0.0, 0.0)
+# The note's lines are short and centred above the far end of the road: the view between the
+# monitor and the controls can be narrow (about 120 px at 1280x800).
+NOTE_MAX_CHARS = 18
+
+
+def camera_note(assumed: bool) -> str:
+    """The 3D view's note on where the camera model comes from, in lines of NOTE_MAX_CHARS."""
+    if assumed:
+        return "camera assumed:\n60 deg FOV,\n1.5 m high, level\n(none in the log)"
+    return "camera from the\nlog's calibration"
 
 
 @lru_cache(maxsize=8)
@@ -136,12 +146,13 @@ class RoadScene:
                 position=(AHEAD_M[0] + length / 2, 0.0, 0.0),
             )
             if camera != self._camera:
-                note = (
-                    "camera assumed (60 deg FOV, 1.5 m high, level): the log has no mounting"
-                    if camera.assumed
-                    else "camera from the log's calibration"
+                sc.add_label(
+                    "/note",
+                    camera_note(camera.assumed),
+                    position=(AHEAD_M[1] + 2.0, 0.0, 0.0),
+                    anchor="bottom-center",
+                    font_screen_scale=0.85,
                 )
-                sc.add_label("/note", note, position=(AHEAD_M[1] + 2.0, 0.0, 0.0))
                 vfov = 2 * math.atan(camera.height / 2 / camera.fy)
                 self._frustum = sc.add_camera_frustum(
                     "/camera",

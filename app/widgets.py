@@ -26,6 +26,18 @@ FIGURE_LABELS = {
 FIGURE_FORMATS = ("png", "svg", "pdf")
 SHIFT_RANGE = 40  # the shift sliders run from -SHIFT_RANGE to +SHIFT_RANGE network pixels
 JPEG_QUALITY = 85
+# Layout rules kept here beside the widgets they fit (static/style.css holds the looks).
+# GUI images are shown at their natural size, capped at the panel's width; capping their height
+# too keeps the whole monitor in the window for any aspect ratio (the tabs above it and the
+# panel's padding below take MONITOR_MARGIN_PX). Text from files (names) wraps instead of
+# running under its neighbours.
+MONITOR_MARGIN_PX = 84
+LAYOUT_CSS = f"""
+img[src^="blob:"] {{ max-height: calc(100vh - {MONITOR_MARGIN_PX}px); }}
+.pilotnet-table td {{ overflow-wrap: anywhere; }}
+.pilotnet-table th {{ white-space: nowrap; }}
+p, li, code {{ overflow-wrap: anywhere; }}
+"""
 SHIFT_SLIDERS = ("Class 1 shift", "Class 2 shift", "Whole-image shift")
 SHIFT_TAB = "Shift test"
 # Touching a shift slider brings the Shift test tab forward, where the shift shows (viser 1.1.1
@@ -74,6 +86,7 @@ class Widgets:
         self.client = client
         gui = client.gui
         gui.add_html(assets.style_html())
+        gui.add_html(f"<style>{LAYOUT_CSS}</style>")
         gui.add_html(assets.script_html("slider_keys.js"))
         gui.add_html(assets.inline_script_html(SHIFT_TAB_JS))
         gui.add_html(

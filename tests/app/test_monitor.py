@@ -168,3 +168,41 @@ def test_steering_text_names_the_side_and_radius():
     assert monitor.steering_text(0.02) == "+0.0200 1/m (r 50 m left)"
     assert monitor.steering_text(-0.1) == "-0.1000 1/m (r 10 m right)"
     assert monitor.steering_text(0.0).endswith("(straight)")
+
+
+@pytest.mark.parametrize("assumed", [True, False])
+def test_a_long_recording_name_is_shortened_before_the_notes_and_bar_labels(assumed):
+    """The strip's bottom line with a long name paints nothing where the short name's strip has
+    the camera note and the bar's labels; the name keeps its start and end around '...'."""
+    short = FrameInfo(recording="a.mcap", index=3, count=200, driver=0.01, camera_assumed=assumed)
+    long = dataclasses.replace(short, recording="fleet_" + "x" * 150 + "_2024_05_17.mcap")
+    s_img, l_img = (monitor.readout_strip(0.002, info) for info in (short, long))
+    rows = slice(50, 74)  # the bottom line's rows, shared with the note and the bar's labels
+    ink = (s_img[rows] != draw.BACKGROUND).any(axis=(0, 2))
+    first_label = 400 + int(np.argmax(ink[400:]))  # the short line ends well before x = 400
+    assert ink[400:].any()
+    assert np.array_equal(l_img[rows, first_label - 4 :], s_img[rows, first_label - 4 :])
+    assert (l_img[rows, :first_label] != s_img[rows, :first_label]).any(), "the name is drawn"
+
+
+def test_fit_text_keeps_a_name_that_fits_and_shortens_one_that_does_not():
+    assert draw.fit_text("a.mcap", 500, 0.45) == "a.mcap"
+    cut = draw.fit_text("start_" + "m" * 100 + "_end.mcap", 200, 0.45)
+    assert cut.startswith("start_") and cut.endswith("_end.mcap") and "..." in cut
+    assert draw.text_width(cut, 0.45) <= 200
+
+
+def test_the_layers_panel_opens_with_a_caption_saying_what_the_step_shows(analysis):
+    """Step 0 shows conv5's averaged map only: its caption says so; each step has its own."""
+    assert (
+        monitor.build_up_caption(0)
+        == "Build-up step 0 of 5: conv5's averaged map only, no mask yet"
+    )
+    assert monitor.build_up_caption(2).endswith("from conv5 down to conv4")
+    assert monitor.build_up_caption(5).endswith("all intermediate masks and the final mask")
+    img0, img5 = monitor.compose_layers(analysis, 0), monitor.compose_layers(analysis, 5)
+    caption0, caption5 = img0[:24], img5[:24]
+    assert (caption0 != draw.BACKGROUND).any(axis=2).mean() > 0.02, "a caption is written"
+    assert (caption0 != caption5).any(), "the caption follows the step"
+    # The column headings come below the caption, the same at every step.
+    assert np.array_equal(img0[24:48], img5[24:48])

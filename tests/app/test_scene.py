@@ -41,3 +41,14 @@ def test_car_outline_has_the_twelve_edges_of_a_box():
     assert e.shape == (12, 2, 3)
     lengths = sorted(np.linalg.norm(e[:, 1] - e[:, 0], axis=1).round(6))
     assert lengths == [1.0] * 4 + [2.0] * 4 + [4.0] * 4
+
+
+def test_the_3d_views_note_is_in_short_lines_that_fit_a_narrow_view():
+    """Between the monitor and the controls the 3D view can be about 120 px wide (1280x800): the
+    note is cut into lines of at most NOTE_MAX_CHARS, about 110 px in the label's font."""
+    from app.scene import NOTE_MAX_CHARS, camera_note
+
+    for assumed in (True, False):
+        lines = camera_note(assumed).split("\n")
+        assert len(lines) >= 2 and all(0 < len(line) <= NOTE_MAX_CHARS for line in lines)
+    assert "assumed" in camera_note(True) and "calibration" in camera_note(False)
