@@ -60,7 +60,7 @@ def help_html() -> str:
     return read_text("help.md")
 
 
-# The logo, kept here rather than in static/logo.svg: its text is given a length (textLength)
+# The logo, kept in code (static/ holds no copy): its text is given a length (textLength)
 # inside the view box, so no font on the client can run it past the edge and clip it.
 LOGO_SVG = (
     '<svg xmlns="http://www.w3.org/2000/svg" width="180" height="32" viewBox="0 0 180 32">'

@@ -120,7 +120,6 @@ def test_the_wheel_holds_every_module_the_model_recordings_assets_and_py_typed(b
         "pilotnet/logs/schemas/pilotnet.Steering.json",
         "app/static/style.css",
         "app/static/help.md",
-        "app/static/logo.svg",
         "app/static/slider_keys.js",
         "app/static/demo_road.jpg",
     }
