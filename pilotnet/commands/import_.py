@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from pilotnet.commands import import_model
 from pilotnet.commands.args import check_output_file, int_range, positive_float
 from pilotnet.errors import RecordingError
 
@@ -21,7 +22,7 @@ def _default_out(src: str) -> Path:
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "import",
-        help="convert a Udacity-simulator folder, a video or a folder of images to MCAP",
+        help="convert a Udacity-simulator folder, a video or images to MCAP, or a model file to a checkpoint",
         description="Write a Foxglove-ready MCAP recording from driving data in another form. "
         "Source image bytes are kept as they are where possible; nothing is overwritten "
         "unless --overwrite is given.",
@@ -71,6 +72,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     steering_csv(i)
     common(i)
     p.set_defaults(func=run)
+    import_model.register_kind(kinds)  # sets its own func
 
 
 def _inputs(args: argparse.Namespace) -> list[Path]:

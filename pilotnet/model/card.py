@@ -119,13 +119,11 @@ class OutputSpec:
     def describe(self) -> str:
         if self.unit == "1/m":
             return "inverse turning radius 1/r (1/m)"
-        what = {
-            "road_wheel_rad": "road-wheel angle (rad)",
-            "road_wheel_deg": "road-wheel angle (deg)",
-            "steering_wheel_rad": "steering-wheel angle (rad)",
-            "steering_wheel_deg": "steering-wheel angle (deg)",
-            "normalized": f"normalised steering, 1.0 = {self.full_scale_deg:g} deg at the road wheel",
-        }[self.unit]
+        if self.unit == "normalized":
+            what = f"normalised steering, 1.0 = {self.full_scale_deg:g} deg at the road wheel"
+        else:
+            side, unit = self.unit.rsplit("_", 1)
+            what = f"{side.replace('_wheel', '-wheel')} angle ({unit})"
         geo = f"wheelbase {self.wheelbase_m:g} m"
         if self.unit.startswith("steering_wheel"):
             geo += f", steering ratio {self.steering_ratio:g}:1"

@@ -88,6 +88,11 @@ def load_checkpoint(path: str | os.PathLike | None = None) -> Checkpoint:
         raise CheckpointError(f"{path}: not a PilotNet checkpoint ({reason})") from None
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a PilotNet checkpoint (no '{FORMAT}' header)")
+    if blob.get("architecture") == "Chain":
+        raise CheckpointError(
+            f"{path}: an imported model (see `pilotnet info {path}`); the explorer, saliency and "
+            "evaluate run PilotNet-shaped checkpoints only so far"
+        )
     if blob.get("architecture") != "PilotNet":
         raise CheckpointError(f"{path}: architecture is {blob.get('architecture')!r}, not PilotNet")
     if blob.get("version", 0) > VERSION:
