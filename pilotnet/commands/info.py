@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import stat
 import warnings
 
 from pilotnet.commands.export import add_limit_arguments, read_limits
@@ -31,7 +33,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _is_mcap(path: str) -> bool:
+    """Whether PATH is read as a drive log: MCAP's magic, or anything that is not a plain file
+    (the log reader refuses FIFOs, folders and devices in one line; opening a FIFO would hang)."""
     try:
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            return True
         with open(path, "rb") as f:
             return f.read(5) == b"\x89MCAP"
     except OSError:
