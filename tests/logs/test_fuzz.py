@@ -220,6 +220,21 @@ def judge(path: Path, ref: dict) -> str:
     return f"FAIL: {len(lost)} frames lost and {got['count']} frames listed, without a warning"
 
 
+def peak_rss_bytes() -> int:
+    """This process's own peak resident memory.
+
+    Linux carries ru_maxrss across exec, so a child started from a large pytest process reports
+    the parent's size; VmHWM belongs to the child's own address space.
+    """
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024  # kB
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
 def worker(plan_file: Path) -> None:
     """Child process: judge every case of the plan, one JSON line each, with peak memory."""
     plan = json.loads(plan_file.read_text())
@@ -237,7 +252,7 @@ def worker(plan_file: Path) -> None:
         except TimeoutError as e:
             outcome = f"FAIL: hang ({e})"
         signal.alarm(0)
-        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+        rss = peak_rss_bytes()
         print(json.dumps({**case, "outcome": outcome, "rss": rss, "s": time.perf_counter() - t0}))
         sys.stdout.flush()
 
