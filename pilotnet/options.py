@@ -33,6 +33,19 @@ DEFAULT_FILL: Fill = "inpaint"
 Axis = Literal["x", "y"]
 AXES: tuple[Axis, ...] = get_args(Axis)
 DEFAULT_AXIS: Axis = "x"
+
+# A model card's colour order and output unit (pilotnet.model.card).
+Colour = Literal["RGB", "BGR", "YUV"]
+COLOURS: tuple[Colour, ...] = get_args(Colour)
+OutputUnit = Literal[
+    "1/m",
+    "road_wheel_rad",
+    "road_wheel_deg",
+    "steering_wheel_rad",
+    "steering_wheel_deg",
+    "normalized",
+]
+OUTPUT_UNITS: tuple[OutputUnit, ...] = get_args(OutputUnit)
 DEFAULT_CLASS1_SHARE = 0.25  # share of the ROI that the default threshold makes Class 1
 DEFAULT_DILATION_PX = 30  # the paper's dilation, in camera-frame pixels
 

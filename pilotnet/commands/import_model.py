@@ -7,15 +7,7 @@ from pathlib import Path
 
 from pilotnet.commands.args import check_output_file, positive_float
 from pilotnet.errors import CheckpointError
-
-OUTPUT_UNITS = (
-    "1/m",
-    "road_wheel_rad",
-    "road_wheel_deg",
-    "steering_wheel_rad",
-    "steering_wheel_deg",
-    "normalized",
-)
+from pilotnet.options import COLOURS, OUTPUT_UNITS
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -75,7 +67,7 @@ def register_kind(kinds: argparse._SubParsersAction) -> None:
     )
     m.add_argument(
         "--colour",
-        choices=("RGB", "BGR", "YUV"),
+        choices=COLOURS,
         default=None,
         help="channel order the model takes",
     )

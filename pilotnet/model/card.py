@@ -27,7 +27,6 @@ import os
 import sys
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Literal, get_args
 
 import cv2
 import numpy as np
@@ -42,23 +41,12 @@ from pilotnet.logs.vehicle import (
 from pilotnet.model.chain import Normalization
 from pilotnet.model.preprocess import rgb_to_yuv
 from pilotnet.model.roi import Roi
+from pilotnet.options import COLOURS, OUTPUT_UNITS, Colour, OutputUnit
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
-
-Colour = Literal["RGB", "BGR", "YUV"]
-OutputUnit = Literal[
-    "1/m",
-    "road_wheel_rad",
-    "road_wheel_deg",
-    "steering_wheel_rad",
-    "steering_wheel_deg",
-    "normalized",
-]
-COLOURS: tuple[str, ...] = get_args(Colour)
-OUTPUT_UNITS: tuple[str, ...] = get_args(OutputUnit)
 
 
 class CardError(ValueError):

@@ -73,12 +73,24 @@ def _square(v: Any) -> int:
     return int(a)
 
 
+def archive_kind(path: Path) -> str | None:
+    """'torchscript', 'torch.export', 'zip' (another zip, e.g. a torch.save file) or None."""
+    if not zipfile.is_zipfile(path):
+        return None
+    names = zipfile.ZipFile(path).namelist()
+    if any("/code/" in n for n in names):
+        return "torchscript"
+    if any("serialized_exported_program" in n or n.endswith("/models/model.json") for n in names):
+        return "torch.export"
+    return "zip"
+
+
 def _program(path: Path) -> _Program:
     """The program of a TorchScript or export file, with what it records of its convs."""
-    if not zipfile.is_zipfile(path):
+    kind = archive_kind(path)
+    if kind is None:
         raise CheckpointError(f"{path}: not a TorchScript or torch.export archive (not a zip file)")
-    names = zipfile.ZipFile(path).namelist()
-    if any(n.endswith("/code/__torch__.py") or "/code/" in n for n in names):
+    if kind == "torchscript":
         try:
             ts = torch.jit.load(str(path), map_location="cpu").eval()
         except RuntimeError as e:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,6 +23,7 @@ from pilotnet.atomic import write_atomically
 from pilotnet.errors import CheckpointError
 from pilotnet.model.card import CardError, InputSpec, ModelCard, card_beside, read_card
 from pilotnet.model.chain import ChainNet, chain_from_spec, chain_spec
+from pilotnet.model.exported import archive_kind
 
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 CHAIN_VERSION = 2
@@ -64,15 +64,8 @@ def sniff(path: Path) -> str:
         raise CheckpointError(f"{path}: cannot read ({e.strerror})") from None
     if head == HDF5_MAGIC:
         return "hdf5"
-    if zipfile.is_zipfile(path):
-        names = zipfile.ZipFile(path).namelist()
-        if any("/code/" in n for n in names):
-            return "torchscript"
-        if any(
-            "serialized_exported_program" in n or n.endswith("/models/model.json") for n in names
-        ):
-            return "torch.export"
-    return "torch"
+    kind = archive_kind(path)
+    return kind if kind in ("torchscript", "torch.export") else "torch"
 
 
 def _card_for(
