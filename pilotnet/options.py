@@ -47,7 +47,18 @@ OutputUnit = Literal[
 ]
 OUTPUT_UNITS: tuple[OutputUnit, ...] = get_args(OutputUnit)
 DEFAULT_CLASS1_SHARE = 0.25  # share of the ROI that the default threshold makes Class 1
-DEFAULT_DILATION_PX = 30  # the paper's dilation, in camera-frame pixels
+DEFAULT_DILATION_PX = 30  # the paper's dilation, in pixels
+
+# Sizes that follow the frame: the paper's 30 px dilation and the shift test's +-40 px range are
+# read as pixels of PilotNet's 200-pixel-wide input, so as fractions of the ROI's width (30 px is
+# about half conv5's 61 px receptive field). `px_of_roi` turns a fraction into frame pixels.
+DILATION_FRACTION = 30 / 200  # of the ROI width
+SHIFT_FRACTION = 40 / 200  # the largest shift, of the ROI width
+
+
+def px_of_roi(fraction: float, roi_width_px: int) -> int:
+    """A size given as a fraction of the ROI's width, in whole frame pixels (at least 1)."""
+    return max(1, int(round(fraction * roi_width_px)))
 
 C = TypeVar("C", bound=str)
 
