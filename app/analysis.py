@@ -14,8 +14,9 @@ from functools import cached_property
 import numpy as np
 import torch
 
-from pilotnet.explain.visualbackprop import VisualBackPropResult, visual_backprop
+from pilotnet.explain.visualbackprop import VisualBackPropResult, feature_levels, visual_backprop
 from pilotnet.model.preprocess import Roi, crop_resize, mask_to_frame, roi_to_network_input
+from pilotnet.model.steering import input_spec
 from pilotnet.options import DEFAULT_METHOD, Method
 
 
@@ -31,6 +32,7 @@ class FrameAnalysis:
     method: Method
     mask: np.ndarray  # float (66, 200) saliency of `method`
     vbp: VisualBackPropResult  # levels for the Figure 3 panel (always VisualBackProp)
+    level_names: tuple[str, ...] = ()  # of vbp's levels, lowest first: conv1, ..., pool1, ...
 
     @cached_property
     def mask_frame(self) -> np.ndarray:
@@ -56,12 +58,24 @@ class FrameAnalysis:
         return arrays + sum(t.element_size() * t.nelement() for t in distinct)
 
 
+def level_names(model: torch.nn.Module) -> tuple[str, ...]:
+    """Names of the model's VisualBackProp levels, lowest first ("conv1", "conv2", "pool1", ...)."""
+    counts = {"conv": 0, "pool": 0}
+    names = []
+    for level in feature_levels(model):
+        counts[level.kind] += 1
+        names.append(f"{level.kind}{counts[level.kind]}")
+    return tuple(names)
+
+
 class Analyzer:
     """Runs the model and a saliency method on frames; not shared between threads."""
 
     def __init__(self, model: torch.nn.Module):
         self.model = copy.deepcopy(model).eval()
         self.roi: Roi = getattr(model, "roi", Roi())
+        self.spec = input_spec(model)  # the crop size and colour the model takes
+        self.level_names = level_names(model)
 
     def predict(self, x: torch.Tensor) -> np.ndarray:
         """(B, 3, 66, 200) network input -> (B,) steering in 1/m."""
@@ -72,8 +86,8 @@ class Analyzer:
         self, frame: np.ndarray, roi: Roi, method: Method = DEFAULT_METHOD
     ) -> FrameAnalysis:
         # The ROI crop once (INTER_AREA shrinking is a third of this call), then YUV from it.
-        roi_rgb = crop_resize(frame, roi)  # (66, 200, 3) RGB
-        x = roi_to_network_input(roi_rgb)  # (1, 3, 66, 200), the same as to_network_input(frame)
+        roi_rgb = crop_resize(frame, roi, self.spec.size)  # (66, 200, 3) RGB
+        x = roi_to_network_input(roi_rgb, self.spec.colour)  # (1, 3, 66, 200), as model_input
         vbp = visual_backprop(self.model, x)
         if method == DEFAULT_METHOD:
             mask = vbp.mask[0, 0].numpy()  # (66, 200)
@@ -90,4 +104,5 @@ class Analyzer:
             method=method,
             mask=mask.astype(np.float32),
             vbp=vbp,
+            level_names=self.level_names,
         )

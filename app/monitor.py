@@ -151,8 +151,9 @@ def readout_strip(
 def salient_row(a: FrameAnalysis, width: int = WIDTH, gap: int = 8) -> np.ndarray:
     """The ROI with the mask overlaid (left) beside the mask mapped back onto the whole frame."""
     h, w = a.frame.shape[:2]
-    # Same height for both: rh * (200/66) + rh * (w/h) + gap = width.
-    rh = int((width - gap) / (200 / 66 + w / h))
+    nh, nw = a.roi_rgb.shape[:2]  # the network's input size (66x200 for PilotNet)
+    # Same height for both: rh * (nw/nh) + rh * (w/h) + gap = width.
+    rh = int((width - gap) / (nw / nh + w / h))
     rw = width - gap - int(round(rh * w / h))
     # The ROI is the 66x200 network input shown 3x: overlay it at that size and scale the result
     # (a ninth of the pixels to blend; a few grey levels from blending at display size, up to
@@ -209,16 +210,18 @@ def placeholder(reason: str, size: tuple[int, int] = (WIDTH, 540)) -> np.ndarray
 def compose_layers(a: FrameAnalysis, step: int, width: int = WIDTH) -> np.ndarray:
     """Figure 3 in one image: each level's averaged map (left) beside its intermediate mask (right).
 
-    `step` walks the build-up from the top layer to the input: step 0 shows only conv5's averaged
-    map; step k has the intermediate masks of conv5 down to conv(5-k+1) computed; step 5 adds the
-    final mask at input size. Levels not yet reached are dimmed.
+    `step` walks the build-up from the top layer to the input: step 0 shows only the top level's
+    averaged map (conv5 for PilotNet); step k has the intermediate masks of the top k levels
+    computed; step n (5 for PilotNet) adds the final mask at input size. Levels not yet reached
+    are dimmed. The levels are named as `a.level_names` says (conv and pooling steps).
     """
     n = len(a.vbp.averaged)
+    names = a.level_names if len(a.level_names) == n else default_level_names(n)
     step = int(np.clip(step, 0, n))
     gap = 8
     cw = (width - gap) // 2
     rows = [
-        label_bar(build_up_caption(step, n), width),
+        label_bar(build_up_caption(step, n, names), width),
         np.concatenate(
             [
                 label_bar("Averaged feature map (VisualBackProp)", cw),
@@ -242,12 +245,12 @@ def compose_layers(a: FrameAnalysis, step: int, width: int = WIDTH) -> np.ndarra
             draw.text(right, f"at step {n - level}", (6, min(hh - 4, 14)), 0.4, draw.DIM)
         if not reached:
             left = (left * 0.35).astype(np.uint8)
-        name = LAYER_NAMES[level] if level < len(LAYER_NAMES) else f"conv{level + 1}"
-        tag = f"{name} {avg.shape[0]}x{avg.shape[1]}"
+        tag = f"{names[level]} {avg.shape[0]}x{avg.shape[1]}"
         draw.tag(left, tag, (6, min(hh - 4, 16)), 0.45, (255, 210, 90))
         rows.append(draw.canvas(4, width))
         rows.append(np.concatenate([left, draw.canvas(hh, gap), right], axis=1))
-    final_h = int(round(cw * 66 / 200))
+    mh, mw = a.vbp.mask.shape[-2:]
+    final_h = int(round(cw * mh / mw))
     if step >= n:
         mask_img = draw.resize(draw.gray_map(a.vbp.mask[0, 0].numpy()), cw, final_h)
         over = draw.resize(draw.overlay_mask(a.roi_rgb, a.vbp.mask[0, 0].numpy()), cw, final_h)
@@ -260,7 +263,7 @@ def compose_layers(a: FrameAnalysis, step: int, width: int = WIDTH) -> np.ndarra
             [
                 label_bar("Input (ROI)", cw),
                 draw.canvas(24, gap),
-                label_bar("Final mask 66x200", cw),
+                label_bar(f"Final mask {mh}x{mw}", cw),
             ],
             axis=1,
         )
@@ -270,14 +273,21 @@ def compose_layers(a: FrameAnalysis, step: int, width: int = WIDTH) -> np.ndarra
     return out
 
 
-def build_up_caption(step: int, n: int = len(LAYER_NAMES)) -> str:
+def default_level_names(n: int) -> tuple[str, ...]:
+    """conv1 ... convN: PilotNet's names, for levels whose kinds are not known."""
+    return tuple(f"conv{i + 1}" for i in range(n))
+
+
+def build_up_caption(
+    step: int, n: int = len(LAYER_NAMES), names: Sequence[str] | None = None
+) -> str:
     """What the Layers panel shows at build-up `step` (0 to n), as its caption says."""
-    top = LAYER_NAMES[n - 1] if n <= len(LAYER_NAMES) else f"conv{n}"
+    names = names if names is not None and len(names) == n else default_level_names(n)
+    top = names[n - 1]
     if step <= 0:
         what = f"{top}'s averaged map only, no mask yet"
     elif step < n:
-        lowest = LAYER_NAMES[n - step] if n - step < len(LAYER_NAMES) else f"conv{n - step + 1}"
-        what = f"intermediate masks from {top} down to {lowest}"
+        what = f"intermediate masks from {top} down to {names[n - step]}"
     else:
         what = "all intermediate masks and the final mask"
     return f"Build-up step {step} of {n}: {what}"
@@ -307,7 +317,7 @@ def compose_shift(
     curves maps "class1", "class2", "whole" to steering arrays over `shifts`; `current` gives each
     curve's current shift, where its marker goes. `pending` text replaces the plot when not ready.
     """
-    ih = int(round(width * 66 / 200))
+    ih = int(round(width * test_image.shape[0] / test_image.shape[1]))
     img = draw.resize(test_image, width, ih)
     if class1_outline is not None and class1_outline.any():
         m = draw.resize(class1_outline.astype(np.uint8) * 255, width, ih, nearest=True)

@@ -201,7 +201,13 @@ class PanelWorker:
             img, outline = a.roi_rgb, None
         else:
             img, outline = shifted_test_image(
-                a.frame, class1, a.roi, s.class1_shift, s.class2_shift, s.whole_shift
+                a.frame,
+                class1,
+                a.roi,
+                s.class1_shift,
+                s.class2_shift,
+                s.whole_shift,
+                size=a.roi_rgb.shape[:2],
             )
         steering = predict_roi(self._model, img)
         current = {"class1": s.class1_shift, "class2": s.class2_shift, "whole": s.whole_shift}

@@ -34,8 +34,10 @@ class ClientSession:
         self._told: set[tuple[str, str]] = set()
         self.frames = FrameSource(shared, self.warn_once)
         self.curves = CurveWorker(shared.model, self.tab.dirty.set, shared.curve_store)
+        levels = len(shared.level_names) or 5
+        self.tab.update(layer_step=levels)  # the whole build-up first
         self.widgets = Widgets(
-            client, shared.catalog, self.tab.snapshot().recording, shared.model_label
+            client, shared.catalog, self.tab.snapshot().recording, shared.model_label, levels
         )
         self.controls = Controls(self.widgets, self.tab, self.frames.default_roi, self._on_play)
         self.downloads = Downloads(self.tab, self.widgets, self.rendered, self.curves)

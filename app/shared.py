@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import torch
 
+from app.analysis import level_names
 from app.catalog import RecordingInfo, build_catalog
 from app.lrucache import LruCache
 from app.shiftview import CurveStore
@@ -26,6 +27,7 @@ class Shared:
     catalog: tuple[RecordingInfo, ...]
     frame_cache: LruCache  # frames already read, analysed and composed, by `FrameKey`
     curve_store: CurveStore  # shift-test curves, computed once for all tabs
+    level_names: tuple[str, ...] = ()  # VisualBackProp's levels, lowest first: conv1, pool1, ...
 
     @classmethod
     def build(
@@ -42,4 +44,5 @@ class Shared:
             catalog=tuple(build_catalog(paths)),
             frame_cache=LruCache(cache_mb * 10**6),
             curve_store=CurveStore(),
+            level_names=level_names(model),
         )

@@ -30,7 +30,8 @@ from pilotnet.explain.shift import (
     shift_test,
     translate,
 )
-from pilotnet.model.preprocess import Roi, crop_resize, to_network_input
+from pilotnet.model.preprocess import PILOTNET_SIZE, Roi, crop_resize, roi_to_network_input
+from pilotnet.model.steering import input_spec
 from pilotnet.options import Fill, Method
 
 
@@ -109,11 +110,12 @@ def shifted_test_image(
     class2_shift: int,
     whole_shift: int,
     fill: Fill = "inpaint",
+    size: tuple[int, int] = PILOTNET_SIZE,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The frame with Class 1 moved, then Class 2 moved, then everything moved (frame pixels, x).
 
-    Returns the network-size RGB test image (66, 200, 3) and Class 1's outline where it ends up,
-    as a bool (66, 200) mask. Only a window around the ROI is shifted: nothing else reaches the
+    Returns the network-size RGB test image (`size`: (66, 200) for PilotNet, then 3) and Class
+    1's outline where it ends up, as a bool mask of `size`. Only a window around the ROI is shifted: nothing else reaches the
     network.
     """
     h, w = frame.shape[:2]
@@ -135,14 +137,15 @@ def shifted_test_image(
     full = Roi(0, 0, 1, 1)
     crop = np.ascontiguousarray(img[:, box[0] : box[2]])
     outline = np.ascontiguousarray(c1[:, box[0] : box[2]]).astype(np.uint8)
-    return crop_resize(crop, full), cv2.resize(
-        outline, (200, 66), interpolation=cv2.INTER_NEAREST
+    return crop_resize(crop, full, size), cv2.resize(
+        outline, (size[1], size[0]), interpolation=cv2.INTER_NEAREST
     ) > 0
 
 
 def predict_roi(model: torch.nn.Module, roi_rgb: np.ndarray) -> float:
+    """The model's 1/r for a network-size RGB image (the ROI already cropped and resized)."""
     with torch.no_grad():
-        return float(model(to_network_input(roi_rgb, Roi(0, 0, 1, 1)))[0, 0])
+        return float(model(roi_to_network_input(roi_rgb, input_spec(model).colour))[0, 0])
 
 
 # A shift test costs a few seconds of CPU: start one only when the frame has stayed put this

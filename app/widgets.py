@@ -82,6 +82,7 @@ class Widgets:
         catalog: Sequence[RecordingInfo],
         first: int,
         model_label: str = "",
+        levels: int = 5,
     ):
         self.client = client
         gui = client.gui
@@ -100,7 +101,9 @@ class Widgets:
         with gui.add_folder("Shift test"):
             self._add_shift_test(gui)
         with gui.add_folder("Layers"):
-            self.step = gui.add_slider("Build-up step", min=0, max=5, step=1, initial_value=5)
+            self.step = gui.add_slider(
+                "Build-up step", min=0, max=levels, step=1, initial_value=levels
+            )
         with gui.add_folder("ROI", expand_by_default=False):
             self._add_roi(gui)
         with gui.add_folder("Export"):

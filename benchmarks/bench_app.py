@@ -446,7 +446,7 @@ def main() -> int:
     from pilotnet.model.checkpoint import SHIPPED_MODEL, resolve_model
 
     spec = args.model or (None if SHIPPED_MODEL.exists() else "untrained")
-    model, label = resolve_model(spec)
+    model, label, _ = resolve_model(spec)
     ours_r: list[dict] = []
     theirs_r: list[dict] = []
     bare_r: list[dict] = []

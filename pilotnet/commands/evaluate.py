@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from pilotnet.atomic import write_atomically
+from pilotnet.commands.model_flags import add_model_flags, resolve
 from pilotnet.errors import PilotNetError
 from pilotnet.options import METHODS, Method, check_choice
 
@@ -23,7 +24,12 @@ def register(subparsers) -> None:
         ),
     )
     p.add_argument("recordings", nargs="*", type=Path, help="MCAP drive logs or folders of them")
-    p.add_argument("--model", default=None, help="checkpoint (default: the shipped model)")
+    p.add_argument(
+        "--model",
+        default=None,
+        help="a checkpoint, Keras .h5, state_dict, TorchScript or torch.export file "
+        "(default: the shipped model)",
+    )
     p.add_argument("--closed-loop", action="store_true", help="drive unseen road worlds")
     p.add_argument("--km", type=float, default=10.0, help="closed-loop distance")
     p.add_argument("--seed", type=int, default=1000, help="first road-world seed (unseen: >= 1000)")
@@ -43,6 +49,7 @@ def register(subparsers) -> None:
     p.add_argument("--markdown", type=Path, default=None, help="write the results tables")
     p.add_argument("--overwrite", action="store_true", help="replace existing output files")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_model_flags(p)
     p.set_defaults(func=run)
 
 
@@ -62,7 +69,6 @@ def parse_methods(text: str) -> list[Method]:
 
 def run(args: argparse.Namespace) -> int:
     from pilotnet.commands.train import find_recordings
-    from pilotnet.model.checkpoint import load_model
     from pilotnet.training import evaluate as ev
 
     if not args.recordings and not args.closed_loop:
@@ -71,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
         if out is not None and out.exists() and not args.overwrite:
             raise PilotNetError(f"{out}: already exists (pass --overwrite to replace it)")
     methods = parse_methods(args.methods)
-    model = load_model(args.model)
+    model, _label = resolve(args)
     results: dict = {
         "model": str(args.model or "shipped"),
         "provenance": getattr(model, "provenance", {}),

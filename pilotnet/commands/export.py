@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from pilotnet.atomic import check_not_input
+from pilotnet.commands.model_flags import add_model_flags, resolve
 from pilotnet.errors import PilotNetError
 from pilotnet.options import DEFAULT_METHOD, METHODS, UNTRAINED
 
@@ -55,6 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--overwrite", action="store_true", help="replace an existing output")
     add_limit_arguments(p)
+    add_model_flags(p)
     p.set_defaults(func=run_reporting_warnings)
 
 
@@ -110,10 +112,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.method not in METHODS:
         raise PilotNetError(f"--method must be one of {', '.join(METHODS)}, not {args.method!r}")
-    from pilotnet.model.checkpoint import resolve_model  # torch: only once the command runs
-
     limits = read_limits(args)
-    model, _label = resolve_model(args.model)
+    model, _label = resolve(args)
     log = Path(args.recording)
     out = Path(args.out) if args.out else None
     if out is not None:

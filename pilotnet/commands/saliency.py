@@ -14,6 +14,7 @@ from pilotnet.commands.args import (
     fraction,
     int_range,
 )
+from pilotnet.commands.model_flags import add_model_flags, resolve
 from pilotnet.errors import PilotNetError
 from pilotnet.options import (
     AXES,
@@ -110,6 +111,7 @@ def register(subparsers) -> None:
         help="also run the shift test with every saliency method and print their fidelity scores",
     )
     p.add_argument("--overwrite", action="store_true", help="replace existing figure files")
+    add_model_flags(p)
     p.set_defaults(func=run)
 
 
@@ -127,10 +129,9 @@ def read_image(path: Path) -> np.ndarray:
 def run(args: argparse.Namespace) -> int:
     frame = read_image(args.image)
     h, w = frame.shape[:2]
-    from pilotnet.model.checkpoint import resolve_model  # torch: only once the command runs
     from pilotnet.model.roi import Roi
 
-    model, _label = resolve_model(args.model)
+    model, _label = resolve(args)
     roi = None
     if args.roi is not None:
         try:

@@ -6,10 +6,15 @@ import argparse
 import socket
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from pilotnet.commands.model_flags import add_model_flags, import_options
 from pilotnet.errors import PilotNetError
 from pilotnet.options import UNTRAINED
 from pilotnet.resources import package_path
+
+if TYPE_CHECKING:
+    from pilotnet.model.formats import ImportOptions
 
 __all__ = ["BUNDLED_RECORDINGS", "serve"]
 
@@ -75,7 +80,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         metavar="FILE",
         help=(
-            "checkpoint to explain (default: the shipped model); "
+            "model to explain: a checkpoint, Keras .h5, state_dict, TorchScript or torch.export "
+            "file (default: the shipped model); "
             f"'{UNTRAINED}' uses PilotNet with seeded random weights, to try the GUI before a "
             "model is trained (its saliency and steering mean nothing)"
         ),
@@ -94,6 +100,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "shows it at once (default 512, the last 80 frames of 960x540; 0 keeps none)"
         ),
     )
+    add_model_flags(p)
     p.set_defaults(func=run)
 
 
@@ -103,12 +110,15 @@ def serve(
     host: str = "127.0.0.1",
     port: int = 8080,
     cache_mb: int = 512,
+    options: ImportOptions | None = None,
 ) -> int:
     """Run the explorer until interrupted; the lead's `pilotnet demo` calls this too."""
     check_address(host, port)  # before the model loads: at once
     from pilotnet.model.checkpoint import resolve_model  # torch: only once the command runs
 
-    m, label = resolve_model(model)
+    m, label, notes = resolve_model(model, options)
+    for note in notes:
+        print(f"assumed: {note}")
     # viser is imported by the app only, never by pilotnet/
     from app.server import Explorer
     from app.threads import compute_threads
@@ -155,4 +165,4 @@ def _network_warning(host: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    return serve(args.paths, args.model, args.host, args.port, args.cache_mb)
+    return serve(args.paths, args.model, args.host, args.port, args.cache_mb, import_options(args))

@@ -36,7 +36,8 @@ from pilotnet.explain.shift import (
     shifted_images,
 )
 from pilotnet.explain.visualbackprop import VisualBackPropResult, visual_backprop
-from pilotnet.model.preprocess import Roi, crop_resize, to_network_input
+from pilotnet.model.preprocess import Roi, crop_resize
+from pilotnet.model.steering import input_size, model_input
 from pilotnet.options import DEFAULT_AXIS, DEFAULT_FILL, DEFAULT_METHOD, Axis, Fill, Method
 
 FORMATS = ("png", "svg", "pdf")
@@ -295,9 +296,9 @@ def report_figures(
         axis=axis,
         class1_share=class1_share,
     )
-    vbp = visual_backprop(model, to_network_input(frame, roi).to(next(model.parameters()).device))
+    vbp = visual_backprop(model, model_input(model, frame, roi).to(next(model.parameters()).device))
     figures = {
-        "mask_creation": mask_creation_figure(vbp, 0, crop_resize(frame, roi)),
+        "mask_creation": mask_creation_figure(vbp, 0, crop_resize(frame, roi, input_size(model))),
         "salient_objects": salient_objects_figure(frame, result.mask_frame, roi, method),
         "roi_panels": roi_panels_figure(frame, result),
         "steering_vs_shift": steering_vs_shift_figure(result),

@@ -58,8 +58,8 @@ from pilotnet.model.preprocess import (
     crop_resize,
     mask_to_frame,
     roi_to_network_input,
-    to_network_input,
 )
+from pilotnet.model.steering import input_spec, model_input
 from pilotnet.options import (
     AXES,
     DEFAULT_AXIS,
@@ -352,7 +352,13 @@ def _work_window(
     return max(0, x0 - gx), max(0, y0 - gy), min(w, x1 + gx), min(h, y1 + gy)
 
 
-def _given_mask(mask: np.ndarray, roi: Roi, w: int, h: int) -> np.ndarray:
+def _given_mask(
+    mask: np.ndarray,
+    roi: Roi,
+    w: int,
+    h: int,
+    net_size: tuple[int, int] = (INPUT_HEIGHT, INPUT_WIDTH),
+) -> np.ndarray:
     """A caller's saliency map as float (H, W) over the frame, zero outside the ROI."""
     m = np.asarray(mask, np.float32)
     if m.shape == (h, w):
@@ -360,9 +366,9 @@ def _given_mask(mask: np.ndarray, roi: Roi, w: int, h: int) -> np.ndarray:
         x0, y0, x1, y1 = roi.pixels(w, h)
         out[y0:y1, x0:x1] = m[y0:y1, x0:x1]
         return out
-    if m.shape == (INPUT_HEIGHT, INPUT_WIDTH):
+    if m.shape == net_size:
         return mask_to_frame(m, roi, w, h)
-    raise ValueError(f"mask must be ({h}, {w}) or ({INPUT_HEIGHT}, {INPUT_WIDTH}), not {m.shape}")
+    raise ValueError(f"mask must be ({h}, {w}) or {net_size}, not {m.shape}")
 
 
 def _check_frame(image: np.ndarray) -> None:
@@ -387,7 +393,8 @@ def _frame_mask(
     h, w = size
     if mask is not None:
         with torch.no_grad():
-            return _given_mask(mask, roi, w, h), float(model(x).reshape(-1)[0]), "given"
+            given = _given_mask(mask, roi, w, h, (x.shape[-2], x.shape[-1]))
+            return given, float(model(x).reshape(-1)[0]), "given"
     sal = compute_saliency(model, x, method, sign)
     mask_frame = mask_to_frame(sal.mask[0, 0].cpu().numpy(), roi, w, h)  # (H, W)
     return mask_frame, float(sal.output.reshape(-1)[0]), method
@@ -412,15 +419,19 @@ def _shifted_outputs(
     x0, y0, x1, y1 = box
     sub_box = (x0 - wx0, y0 - wy0, x1 - wx0, y1 - wy0)  # the ROI in window coordinates
     # All shifted ROIs at the network's input size, in curve-major order: (3, N, 66, 200, 3).
-    crops = np.empty((len(CURVES), len(shifts), *crop_resize(image, roi).shape), np.uint8)
+    spec = input_spec(model)
+    crops = np.empty((len(CURVES), len(shifts), *spec.size, 3), np.uint8)
     for j, d in enumerate(shifts):
         frames = shifted_images(sub, sub_class1, int(d), axis, fill, window=sub_box)
         for i, name in enumerate(CURVES):
             crops[i, j] = crop_resize(
-                frames[name][sub_box[1] : sub_box[3], sub_box[0] : sub_box[2]], Roi(0, 0, 1, 1)
+                frames[name][sub_box[1] : sub_box[3], sub_box[0] : sub_box[2]],
+                Roi(0, 0, 1, 1),
+                spec.size,
             )
     device = next(model.parameters()).device
-    batch = roi_to_network_input(crops.reshape(-1, *crops.shape[2:])).to(device)  # (3N, 3, 66, 200)
+    flat = crops.reshape(-1, *crops.shape[2:])
+    batch = roi_to_network_input(flat, spec.colour).to(device)  # (3N, 3, 66, 200)
     with torch.no_grad():
         return model(batch).reshape(len(CURVES), len(shifts)).double().cpu().numpy()  # (3, N)
 
@@ -457,7 +468,7 @@ def shift_test(
     if shifts_arr.size == 0:
         raise ValueError("shifts must hold at least one shift")
     h, w = image.shape[:2]
-    x = to_network_input(image, roi).to(next(model.parameters()).device)  # (1, 3, 66, 200)
+    x = model_input(model, image, roi).to(next(model.parameters()).device)  # (1, 3, 66, 200)
     mask_frame, output, name = _frame_mask(model, x, roi, (h, w), method, sign, mask)
     classes = salient_classes(
         mask_frame, roi.pixels(w, h), threshold, salient_share, dilation_px, class1_share

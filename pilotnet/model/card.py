@@ -28,7 +28,6 @@ import sys
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from pilotnet.logs.vehicle import (
@@ -39,7 +38,7 @@ from pilotnet.logs.vehicle import (
     steering_wheel_to_inverse_radius,
 )
 from pilotnet.model.chain import Normalization
-from pilotnet.model.preprocess import rgb_to_yuv
+from pilotnet.model.preprocess import to_network_input
 from pilotnet.model.roi import Roi
 from pilotnet.options import COLOURS, OUTPUT_UNITS, Colour, OutputUnit
 
@@ -216,23 +215,4 @@ def card_beside(model_path: str | os.PathLike) -> Path | None:
 
 def prepare_input(frames: np.ndarray | list[np.ndarray], spec: InputSpec) -> np.ndarray:
     """uint8 RGB camera frames (H, W, 3) -> float32 (B, C, h, w) as the model's card says, 0..255."""
-    if isinstance(frames, np.ndarray) and frames.ndim == 3:
-        frames = [frames]
-    h, w = spec.size
-    out = np.empty((len(frames), 3, h, w), np.float32)
-    for i, f in enumerate(frames):
-        if f.ndim != 3 or f.shape[2] != 3 or f.dtype != np.uint8:
-            raise ValueError(f"expected a uint8 (H, W, 3) RGB frame, got {f.dtype} {f.shape}")
-        x0, y0, x1, y1 = spec.crop.pixels(f.shape[1], f.shape[0])
-        crop = f[y0:y1, x0:x1]
-        # As preprocess.crop_resize: averaging when shrinking, bilinear when enlarging.
-        shrinking = crop.shape[1] >= w and crop.shape[0] >= h
-        img = cv2.resize(
-            crop, (w, h), interpolation=cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR
-        )
-        if spec.colour == "BGR":
-            img = img[..., ::-1]
-        elif spec.colour == "YUV":
-            img = rgb_to_yuv(img)  # the project's one conversion (preprocess.py)
-        out[i] = img.transpose(2, 0, 1)
-    return out
+    return to_network_input(frames, spec.crop, spec.size, spec.colour).numpy()

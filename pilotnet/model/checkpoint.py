@@ -15,6 +15,7 @@ import datetime as _dt
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 
@@ -24,6 +25,9 @@ from pilotnet.model.network import PilotNet, PilotNetConfig
 from pilotnet.model.preprocess import COLOR_SPACE, INPUT_HEIGHT, INPUT_WIDTH, Roi
 from pilotnet.options import UNTRAINED, UNTRAINED_SEED
 from pilotnet.resources import package_path
+
+if TYPE_CHECKING:
+    from pilotnet.model.formats import ImportOptions
 
 FORMAT = "pilotnet-checkpoint"
 VERSION = 1
@@ -90,8 +94,8 @@ def load_checkpoint(path: str | os.PathLike | None = None) -> Checkpoint:
         raise CheckpointError(f"{path}: not a PilotNet checkpoint (no '{FORMAT}' header)")
     if blob.get("architecture") == "Chain":
         raise CheckpointError(
-            f"{path}: an imported model (see `pilotnet info {path}`); the explorer, saliency and "
-            "evaluate run PilotNet-shaped checkpoints only so far"
+            f"{path}: an imported model, not a PilotNet checkpoint to train from; `--model` and "
+            "pilotnet.model.formats.open_model read it"
         )
     if blob.get("architecture") != "PilotNet":
         raise CheckpointError(f"{path}: architecture is {blob.get('architecture')!r}, not PilotNet")
@@ -131,14 +135,24 @@ def untrained_model(seed: int = UNTRAINED_SEED) -> PilotNet:
     return model
 
 
-def resolve_model(spec: str | os.PathLike | None) -> tuple[PilotNet, str]:
-    """The model a `--model` argument names and a label saying what it is.
+def resolve_model(
+    spec: str | os.PathLike | None, options: ImportOptions | None = None
+) -> tuple[torch.nn.Module, str, list[str]]:
+    """The model a `--model` argument names, a label saying what it is, and what was assumed.
 
-    None is the shipped model, "untrained" a seeded random PilotNet, anything else a checkpoint.
+    None is the shipped model, "untrained" a seeded random PilotNet, anything else a model file of
+    any kind `open_model` reads (`options`: what the file cannot say). A model that is not PilotNet
+    comes wrapped as a `SteeringModel`: its card's input, 1/r out.
     """
     if spec == UNTRAINED:
-        return untrained_model(), f"untrained (random weights, seed {UNTRAINED_SEED})"
-    model = load_model(spec)  # CheckpointError with the file and the fix when missing or foreign
-    return model, str(
-        spec
-    ) if spec else f"shipped model ({SHIPPED_MODEL.parent.name}/{SHIPPED_MODEL.name})"
+        return untrained_model(), f"untrained (random weights, seed {UNTRAINED_SEED})", []
+    if not spec:
+        shipped = f"shipped model ({SHIPPED_MODEL.parent.name}/{SHIPPED_MODEL.name})"
+        return load_model(None), shipped, []
+    from pilotnet.model.formats import open_model
+    from pilotnet.model.steering import steering_model
+
+    loaded = open_model(spec, options)  # CheckpointError naming the file and what is wrong
+    if loaded.kind == "pilotnet checkpoint":
+        return load_model(spec), str(spec), []
+    return steering_model(loaded), f"{spec} ({loaded.kind})", list(loaded.notes)

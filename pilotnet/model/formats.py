@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import torch
@@ -21,9 +21,18 @@ from torch import nn
 
 from pilotnet.atomic import write_atomically
 from pilotnet.errors import CheckpointError
-from pilotnet.model.card import CardError, InputSpec, ModelCard, card_beside, read_card
+from pilotnet.model.card import (
+    CardError,
+    InputSpec,
+    ModelCard,
+    OutputSpec,
+    card_beside,
+    read_card,
+)
 from pilotnet.model.chain import ChainNet, chain_from_spec, chain_spec
 from pilotnet.model.exported import archive_kind
+from pilotnet.model.roi import Roi
+from pilotnet.options import Colour, OutputUnit
 
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 CHAIN_VERSION = 2
@@ -53,6 +62,16 @@ class ImportOptions:
     input_size: tuple[int, int] | None = None
     strides: list[int] | None = None
     card: ModelCard | None = None  # a card given; else one beside the weights, else the default
+    # Single card fields from the command line, over whichever card was found.
+    crop: Roi | None = None
+    colour: Colour | None = None
+    output_unit: OutputUnit | None = None
+    full_scale_deg: float | None = None
+
+    def overrides_card(self) -> bool:
+        return any(
+            v is not None for v in (self.crop, self.colour, self.output_unit, self.full_scale_deg)
+        )
 
 
 def sniff(path: Path) -> str:
@@ -72,23 +91,44 @@ def _card_for(
     path: Path, options: ImportOptions, shape: tuple[int, int, int] | None
 ) -> tuple[ModelCard, list[str]]:
     """The given card, or the one beside the weights, else a default of the model's input size."""
+    size = shape[1:] if shape else (66, 200)
     if options.card is not None:
         card, notes = options.card, []
     elif (found := card_beside(path)) is not None:
         card, notes = read_card(found), [f"model card read from {found}"]
+    elif options.overrides_card():
+        card, notes = ModelCard(InputSpec(size=(size[0], size[1]), colour="RGB")), []
     else:
-        size = shape[1:] if shape else (66, 200)
         card = ModelCard(InputSpec(size=(size[0], size[1]), colour="RGB"))
         notes = [
             "no model card: assumed the whole-width default crop, RGB and an output in 1/m "
             "(give --card or the --crop/--colour/--output-unit flags)"
         ]
+    if options.overrides_card():
+        card = _with_flags(path, card, options)
     if shape is not None and tuple(card.input.size) != tuple(shape[1:]):
         raise CheckpointError(
             f"{path}: the card says input {card.input.size[0]}x{card.input.size[1]} but the model "
             f"takes {shape[1]}x{shape[2]}"
         )
     return card, notes
+
+
+def _with_flags(path: Path, card: ModelCard, o: ImportOptions) -> ModelCard:
+    """`card` with the fields the command line gave replaced; errors name the file."""
+    inp, out = card.input, card.output
+    try:
+        return ModelCard(
+            InputSpec(o.crop or inp.crop, inp.size, o.colour or inp.colour, inp.normalize),
+            OutputSpec(
+                o.output_unit or out.unit,
+                o.full_scale_deg or out.full_scale_deg,
+                out.wheelbase_m,
+                out.steering_ratio,
+            ),
+        )
+    except ValueError as e:
+        raise CheckpointError(f"{path}: {e}") from None
 
 
 def open_model(path: str | os.PathLike, options: ImportOptions | None = None) -> LoadedModel:
@@ -115,7 +155,11 @@ def open_model(path: str | os.PathLike, options: ImportOptions | None = None) ->
         blob = None
     if isinstance(blob, dict) and blob.get("format") == "pilotnet-checkpoint":
         if blob.get("architecture") == "Chain":
-            return load_chain_checkpoint(p)
+            loaded = load_chain_checkpoint(p)
+            if opts.card is not None or opts.overrides_card():
+                given = replace(opts, card=opts.card or loaded.card)  # flags over the stored card
+                loaded.card, _ = _card_for(p, given, (3, *loaded.card.input.size))
+            return loaded
         ckpt = checkpoint.load_checkpoint(p)
         return LoadedModel(
             ckpt.model, ModelCard(InputSpec(crop=ckpt.roi)), "pilotnet checkpoint", p

@@ -24,7 +24,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from pilotnet.model.preprocess import Roi, mask_to_frame, to_network_input
+from pilotnet.model.preprocess import Roi, mask_to_frame
+from pilotnet.model.steering import model_input
 from pilotnet.options import DEFAULT_METHOD, METHODS, Method
 
 INTERVENTION_PENALTY_S = 6.0  # the paper's time charged for each human take-over
@@ -94,10 +95,10 @@ def predict_frames(
     for f in frames:
         buf.append(f)
         if len(buf) == batch:
-            out.append(model(to_network_input(buf, roi).to(device)).squeeze(1).cpu().numpy())
+            out.append(model(model_input(model, buf, roi).to(device)).squeeze(1).cpu().numpy())
             buf = []
     if buf:
-        out.append(model(to_network_input(buf, roi).to(device)).squeeze(1).cpu().numpy())
+        out.append(model(model_input(model, buf, roi).to(device)).squeeze(1).cpu().numpy())
     return np.concatenate(out).astype(np.float64) if out else np.zeros(0)
 
 
@@ -211,7 +212,7 @@ def saliency_vs_labels(
     totals = {m: (np.zeros(n), np.zeros(n)) for m in built}
     for start in range(0, len(frames), batch):
         chunk = list(frames[start : start + batch])
-        x = to_network_input(chunk, roi)  # (B, 3, 66, 200)
+        x = model_input(model, chunk, roi)  # (B, 3, 66, 200)
         for m, explainer in built.items():
             masks = explainer.attribute(x).mask[:, 0].detach().cpu().numpy()  # (B, 66, 200)
             for f, mask, lab in zip(chunk, masks, labels[start : start + batch], strict=True):

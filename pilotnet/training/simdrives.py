@@ -29,6 +29,7 @@ from torch import nn
 from tqdm import tqdm
 
 from pilotnet.model.preprocess import Roi, to_network_input
+from pilotnet.model.steering import model_input
 from pilotnet.training.augment import AugmentRange, corrected_steering
 from pilotnet.training.evaluate import INTERVENTION_DISTANCE_M, ClosedLoopResult, autonomy
 from pilotnet.training.samples import VIEW_RECORDED, VIEW_SHIFTED, SampleSet, curve_weights
@@ -186,7 +187,7 @@ def drive_world(
     offsets, steering = [], []
     while not sim.done and sim.distance < distance_m - 1e-9:
         assert step.frame is not None  # the simulation renders
-        kappa = float(model(to_network_input(step.frame, roi).to(device))[0, 0])  # 1/m, left +
+        kappa = float(model(model_input(model, step.frame, roi).to(device))[0, 0])  # 1/m, left +
         steering.append(kappa)
         step = sim.step(kappa)
         offsets.append(step.lateral_offset_m)

@@ -13,8 +13,8 @@ from pilotnet.model.checkpoint import resolve_model
 
 
 def test_untrained_model_is_seeded_and_says_so():
-    a, label = resolve_model("untrained")
-    b, _ = resolve_model("untrained")
+    a, label, _ = resolve_model("untrained")
+    b, _, _ = resolve_model("untrained")
     assert "untrained" in label
     for (ka, va), (_kb, vb) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
         assert torch.equal(va, vb), ka

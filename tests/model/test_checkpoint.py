@@ -94,8 +94,8 @@ def test_untrained_model_is_seeded_and_leaves_the_global_rng_alone():
     torch.manual_seed(123)
     expected_next = torch.rand(1)
     torch.manual_seed(123)
-    a, label = resolve_model(UNTRAINED)
-    b, _ = resolve_model(UNTRAINED)
+    a, label, _ = resolve_model(UNTRAINED)
+    b, _, _ = resolve_model(UNTRAINED)
     assert torch.equal(torch.rand(1), expected_next)
     for pa, pb in zip(a.parameters(), b.parameters(), strict=True):
         assert torch.equal(pa, pb)

@@ -59,7 +59,7 @@ def test_an_imported_checkpoint_round_trips_with_the_same_outputs_and_card(tmp_p
     assert back.card == loaded.card and back.kind == "imported checkpoint"
     assert open_model(out).kind == "imported checkpoint"
     with pytest.raises(
-        CheckpointError, match="an imported model .*PilotNet-shaped checkpoints only"
+        CheckpointError, match="an imported model, not a PilotNet checkpoint to train from"
     ):
         load_model(out)  # the explorer does not run these yet, and says so
 
