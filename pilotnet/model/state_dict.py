@@ -51,14 +51,24 @@ class _Layer:
     tensors: dict[str, torch.Tensor]
 
 
+def load_failure(e: Exception) -> str:
+    """Why torch.load refused a file, in a few words on one line (torch's own runs to paragraphs,
+    and suggests `weights_only=False`, which would run whatever code the file holds)."""
+    text = str(e)
+    if "Weights only load failed" in text:
+        if "Unsupported operand" in text or "Unsupported global" not in text:
+            return "its bytes are not a torch.save file"
+        return "it holds Python objects besides tensors; such files are not unpickled here"
+    first = text.strip().splitlines()[0][:160] if text.strip() else ""
+    return f"{type(e).__name__}: {first}" if first else type(e).__name__
+
+
 def read_state_dict(path: Path) -> OrderedDict[str, torch.Tensor]:
     """The tensors of a state_dict file (or of one nested under 'state_dict', 'model', ...)."""
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises many kinds for a foreign or damaged file
-        raise CheckpointError(
-            f"{path}: not a PyTorch weights file ({type(e).__name__}: {e})"
-        ) from None
+        raise CheckpointError(f"{path}: not a PyTorch weights file ({load_failure(e)})") from None
     for key in _NESTED_KEYS:
         if isinstance(obj, dict) and isinstance(obj.get(key), dict):
             obj = obj[key]
