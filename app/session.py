@@ -21,6 +21,7 @@ from app.shared import Shared
 from app.shiftview import CurveWorker
 from app.state import Rendered, TabState, ViewState
 from app.widgets import Widgets
+from pilotnet.model.steering import describe_model
 
 
 class ClientSession:
@@ -37,8 +38,20 @@ class ClientSession:
         levels = len(shared.level_names) or 5
         self.tab.update(layer_step=levels)  # the whole build-up first
         self.widgets = Widgets(
-            client, shared.catalog, self.tab.snapshot().recording, shared.model_label, levels
+            client,
+            shared.catalog,
+            self.tab.snapshot().recording,
+            shared.model_label,
+            levels,
+            describe_model(shared.model),
         )
+        if getattr(shared.model, "notes", ()):
+            client.add_notification(
+                "Model: assumptions made",
+                "The model file did not say everything; see Help for what was assumed.",
+                color="yellow",
+                with_close_button=True,
+            )
         self.controls = Controls(self.widgets, self.tab, self.frames.default_roi, self._on_play)
         self.downloads = Downloads(self.tab, self.widgets, self.rendered, self.curves)
         self.controls.wire()

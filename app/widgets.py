@@ -83,6 +83,7 @@ class Widgets:
         first: int,
         model_label: str = "",
         levels: int = 5,
+        model_lines: Sequence[str] = (),
     ):
         self.client = client
         gui = client.gui
@@ -112,6 +113,8 @@ class Widgets:
             gui.add_markdown(assets.help_html())
             if model_label:
                 gui.add_markdown(f"Model: <code>{md_text(model_label)}</code>")
+            for line in model_lines:  # from the model's file and card: escaped
+                gui.add_markdown(md_text(line))
         self._add_views(gui)
 
     def _add_browsing(self, gui, catalog: Sequence[RecordingInfo], first: int, n: int) -> None:

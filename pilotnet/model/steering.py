@@ -12,6 +12,7 @@ the wrapper adds no module of its own.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -46,12 +47,13 @@ def angle_factor(out: OutputSpec) -> tuple[float, float] | None:
 class SteeringModel(nn.Module):
     """A network and its card: (B, C, h, w) prepared as the card says -> (B, 1) 1/r in 1/m."""
 
-    def __init__(self, net: nn.Module, card: ModelCard, label: str = ""):
+    def __init__(self, net: nn.Module, card: ModelCard, label: str = "", notes: Sequence[str] = ()):
         super().__init__()
         self.net = net
         self.card = card
         self.roi = card.input.crop  # the default ROI, as PilotNet's checkpoints carry theirs
         self.label = label
+        self.notes = tuple(notes)  # what the file did not say and was assumed
         self._factor = angle_factor(card.output)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -69,7 +71,22 @@ def steering_model(loaded: LoadedModel) -> nn.Module:
     if isinstance(loaded.model, PilotNet):
         loaded.model.roi = loaded.card.input.crop
         return loaded.model.eval()
-    return SteeringModel(loaded.model.eval(), loaded.card, loaded.kind).eval()
+    return SteeringModel(loaded.model.eval(), loaded.card, loaded.kind, loaded.notes).eval()
+
+
+def describe_model(model: nn.Module) -> list[str]:
+    """What the explorer says about a model: its input, its output and what was assumed."""
+    spec = input_spec(model)
+    c = spec.crop
+    lines = [
+        f"input {spec.size[0]}x{spec.size[1]} {spec.colour}, cropped at left {c.left:g}, "
+        f"top {c.top:g}, width {c.width:g}, height {c.height:g} of the frame"
+    ]
+    card = getattr(model, "card", None)
+    out = card.output if isinstance(card, ModelCard) else OutputSpec()
+    lines.append(f"output: {out.describe()}")
+    lines += [f"assumed: {n}" for n in getattr(model, "notes", ())]
+    return lines
 
 
 def input_spec(model: nn.Module) -> InputSpec:

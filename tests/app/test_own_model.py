@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -15,8 +17,10 @@ from app.session import ClientSession
 from app.shared import Shared
 from pilotnet.model.card import InputSpec, ModelCard, OutputSpec
 from pilotnet.model.chain import Affine, ChainNet
+from pilotnet.model.checkpoint import resolve_model
+from pilotnet.model.formats import ImportOptions
 from pilotnet.model.roi import Roi
-from pilotnet.model.steering import SteeringModel
+from pilotnet.model.steering import SteeringModel, describe_model
 
 
 def own_model() -> SteeringModel:
@@ -73,5 +77,43 @@ def test_a_tab_on_an_own_model_renders_and_offers_every_build_up_step(tmp_path, 
         assert session.widgets.step.max == 4 and session.widgets.step.value == 4
         assert session.tab.snapshot().layer_step == 4
         wait_for(lambda: session.rendered.layers is not None, what="the layers panel")
+    finally:
+        session.close()
+
+
+SHARED = Path(__file__).resolve().parents[2].parent / "shared/data"
+THEIRS = {
+    "keras": (
+        SHARED / "keras-behavioral-cloning/model.h5",
+        ImportOptions(output_unit="normalized", full_scale_deg=25.0),
+        (68, 204),
+    ),
+    "rally-estonia": (
+        SHARED / "rally-estonia-pilotnet/nvidia-v2.pt",
+        ImportOptions(activation="leaky_relu", input_size=(68, 264)),
+        (68, 264),
+    ),
+}
+
+
+@pytest.mark.parametrize("name", sorted(THEIRS))
+def test_a_third_partys_model_serves_with_masks_of_its_own_input_size(name, tmp_path, viser_tab):
+    path, options, size = THEIRS[name]
+    if not path.exists():
+        pytest.skip(f"needs ../shared/data ({path.parent.name}: a third party's trained model)")
+    model, label, _notes = resolve_model(path, options)
+    _server, client, _wire = viser_tab
+    shared = Shared.build([write_drive(tmp_path / "d.mcap", n=2)], model, label)
+    session = ClientSession(shared, client)
+    session.start()
+    try:
+        wait_for(lambda: session.rendered.renders > 0, what="the first render")
+        a = Analyzer(model).analyse(road_frames(1)[0], model.roi)
+        assert a.mask.shape == size and a.roi_rgb.shape[:2] == size
+        assert np.isfinite(a.prediction)
+        assert session.widgets.step.max == len(shared.level_names) >= 5
+        lines = describe_model(model)
+        assert lines[0].startswith(f"input {size[0]}x{size[1]} ")
+        assert any(line.startswith("assumed: ") for line in lines), "the file did not say all"
     finally:
         session.close()
