@@ -14,7 +14,7 @@ from functools import cached_property
 import numpy as np
 import torch
 
-from pilotnet.explain.visualbackprop import VisualBackPropResult, feature_levels, visual_backprop
+from pilotnet.explain.visualbackprop import VisualBackPropResult, level_names, visual_backprop
 from pilotnet.model.preprocess import Roi, crop_resize, mask_to_frame, roi_to_network_input
 from pilotnet.model.steering import input_spec
 from pilotnet.options import DEFAULT_METHOD, Method
@@ -56,16 +56,6 @@ class FrameAnalysis:
         arrays = self.frame.nbytes + self.roi_rgb.nbytes + self.mask.nbytes + 4 * h * w
         distinct = {id(t): t for t in tensors}.values()  # the top level's map is its own mask
         return arrays + sum(t.element_size() * t.nelement() for t in distinct)
-
-
-def level_names(model: torch.nn.Module) -> tuple[str, ...]:
-    """Names of the model's VisualBackProp levels, lowest first ("conv1", "conv2", "pool1", ...)."""
-    counts = {"conv": 0, "pool": 0}
-    names = []
-    for level in feature_levels(model):
-        counts[level.kind] += 1
-        names.append(f"{level.kind}{counts[level.kind]}")
-    return tuple(names)
 
 
 class Analyzer:

@@ -342,7 +342,7 @@ def figure_bytes(
 
     def fig_bytes(k: str) -> bytes:
         if k == "mask_creation":
-            fig = figures.mask_creation_figure(a.vbp, 0, a.roi_rgb)
+            fig = figures.mask_creation_figure(a.vbp, 0, a.roi_rgb, a.level_names)
         elif k == "salient_objects":
             fig = figures.salient_objects_figure(a.frame, a.mask_frame, a.roi, a.method)
         elif k == "roi_panels":

@@ -13,7 +13,7 @@ import csv
 import io
 import os
 import shutil
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,7 +35,7 @@ from pilotnet.explain.shift import (
     shift_test,
     shifted_images,
 )
-from pilotnet.explain.visualbackprop import VisualBackPropResult, visual_backprop
+from pilotnet.explain.visualbackprop import VisualBackPropResult, level_names, visual_backprop
 from pilotnet.model.preprocess import Roi, crop_resize
 from pilotnet.model.steering import input_size, model_input
 from pilotnet.options import DEFAULT_AXIS, DEFAULT_FILL, DEFAULT_METHOD, Axis, Fill, Method
@@ -78,13 +78,19 @@ def _bare(ax) -> None:
 
 
 def mask_creation_figure(
-    vbp: VisualBackPropResult, index: int = 0, roi_rgb: np.ndarray | None = None
+    vbp: VisualBackPropResult,
+    index: int = 0,
+    roi_rgb: np.ndarray | None = None,
+    names: Sequence[str] | None = None,
 ) -> Figure:
     """Figure 3: each level's averaged feature map (left) and intermediate mask (right), top level first.
 
     The bottom row shows the network's input (the ROI, if `roi_rgb` is given) and the final mask.
+    `names` are the levels' names, lowest first (`visualbackprop.level_names`; default conv1...).
     """
     n = len(vbp.averaged)
+    if names is None or len(names) != n:
+        names = [f"conv{i + 1}" for i in range(n)]
     fig = Figure(figsize=(11, 1.55 * (n + 1) + 0.6), dpi=DPI, layout="constrained")
     axes = fig.subplots(n + 1, 2, squeeze=False)
     fig.suptitle("VisualBackProp mask creation (top conv layer first)", fontsize=12)
@@ -95,7 +101,7 @@ def mask_creation_figure(
             m = maps[level][index, 0].detach().cpu().numpy()  # (h, w)
             ax = axes[row, col]
             im = ax.imshow(m, cmap=MASK_CMAP, aspect="auto", interpolation="nearest")
-            ax.set_title(f"conv{level + 1} {what} ({m.shape[0]}x{m.shape[1]})", fontsize=9)
+            ax.set_title(f"{names[level]} {what} ({m.shape[0]}x{m.shape[1]})", fontsize=9)
             _bare(ax)
             fig.colorbar(im, ax=ax, fraction=0.04, pad=0.01)
     ax = axes[n, 0]
@@ -298,7 +304,9 @@ def report_figures(
     )
     vbp = visual_backprop(model, model_input(model, frame, roi).to(next(model.parameters()).device))
     figures = {
-        "mask_creation": mask_creation_figure(vbp, 0, crop_resize(frame, roi, input_size(model))),
+        "mask_creation": mask_creation_figure(
+            vbp, 0, crop_resize(frame, roi, input_size(model)), level_names(model)
+        ),
         "salient_objects": salient_objects_figure(frame, result.mask_frame, roi, method),
         "roi_panels": roi_panels_figure(frame, result),
         "steering_vs_shift": steering_vs_shift_figure(result),

@@ -306,3 +306,13 @@ def visual_backprop_with_plan(
         intermediate[i] = averaged[i] * _apply(*mats[i + 1], intermediate[i + 1])
     full = _apply(*mats[0], intermediate[0])  # (B, 1, 66, 200)
     return VisualBackPropResult(averaged, intermediate, normalize_per_image(full), output)
+
+
+def level_names(model: nn.Module) -> tuple[str, ...]:
+    """Names of the model's VisualBackProp levels, lowest first ("conv1", "conv2", "pool1", ...)."""
+    counts = {"conv": 0, "pool": 0}
+    names = []
+    for level in feature_levels(model):
+        counts[level.kind] += 1
+        names.append(f"{level.kind}{counts[level.kind]}")
+    return tuple(names)

@@ -183,3 +183,28 @@ def test_the_trust_figures_draw_deletion_curves_and_the_randomisation_strip(tmp_
     assert len(strip.axes) == 2 * 4
     (out,) = save_figure(strip, tmp_path / "strip")
     assert out.name == "strip.png" and out.stat().st_size > 1000
+
+
+def test_figure_3_names_a_models_own_levels_pooling_included():
+    from torch import nn
+
+    from pilotnet.explain.visualbackprop import level_names
+
+    torch.manual_seed(0)
+    model = nn.Sequential(
+        nn.Conv2d(3, 4, 3),
+        nn.ReLU(),
+        nn.MaxPool2d(2),
+        nn.Conv2d(4, 4, 3),
+        nn.ReLU(),
+        nn.Flatten(),
+        nn.LazyLinear(1),
+    )
+    x = torch.rand(1, 3, 20, 24) * 255
+    model(x)
+    names = level_names(model)
+    assert names == ("conv1", "pool1", "conv2")
+    fig = mask_creation_figure(visual_backprop(model, x), 0, None, names)
+    titles = [ax.get_title() for ax in fig.axes if ax.get_title()]
+    assert titles[:2] == ["conv2 averaged feature maps (7x9)", "conv2 intermediate mask (7x9)"]
+    assert any(t.startswith("pool1 ") for t in titles)
