@@ -33,10 +33,13 @@ class Explorer:
         verbose: bool = False,
         cache_mb: int = 512,
         token: str | None = None,
+        analysis: list[str | Path] | None = None,
     ):
         """`token`: required in every websocket's URL; None makes one up when `host` is not
-        loopback (the server is then reachable from the network), and requires none otherwise."""
-        self.shared = Shared.build(paths, model, model_label, cache_mb)
+        loopback (the server is then reachable from the network), and requires none otherwise.
+        `analysis`: folders holding `pilotnet analyse` tables (`<log name>.parquet`); a table
+        beside its log is found without it."""
+        self.shared = Shared.build(paths, model, model_label, cache_mb, analysis or ())
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         if token is None and not is_loopback(host):
             token = new_token()
@@ -97,4 +100,5 @@ class Explorer:
             self.sessions.clear()
         for s in sessions:
             s.close()
+        self.shared.timelines.close()
         self.server.stop()

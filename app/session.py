@@ -20,6 +20,7 @@ from app.render import MonitorWorker, TimeText
 from app.shared import Shared
 from app.shiftview import CurveWorker
 from app.state import Rendered, TabState, ViewState
+from app.timeline_view import TimelineView
 from app.widgets import Widgets
 from pilotnet.model.steering import describe_model
 
@@ -80,6 +81,11 @@ class ClientSession:
             self.warn_once,
         )
 
+        self.timeline = TimelineView(
+            self.tab, self.widgets, shared.timelines, self.frames.roi_for, self.warn_once
+        )
+        self.timeline.wire()
+
     def _on_play(self) -> None:
         self.monitor.restart_clock()
 
@@ -99,6 +105,7 @@ class ClientSession:
     def start(self) -> None:
         self.monitor.start()
         self.panels.start()
+        self.timeline.start()
 
     def close(self) -> None:
         """Stop the workers and the work under way (shift test, export): the tab is gone."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 
@@ -12,6 +13,7 @@ from app.analysis import level_names
 from app.catalog import RecordingInfo, build_catalog
 from app.lrucache import LruCache
 from app.shiftview import CurveStore
+from app.timeline import TimelineStore
 
 
 @dataclass(frozen=True)
@@ -27,6 +29,7 @@ class Shared:
     catalog: tuple[RecordingInfo, ...]
     frame_cache: LruCache  # frames already read, analysed and composed, by `FrameKey`
     curve_store: CurveStore  # shift-test curves, computed once for all tabs
+    timelines: TimelineStore  # the logs' timelines, read from analysis tables or computed
     level_names: tuple[str, ...] = ()  # VisualBackProp's levels, lowest first: conv1, pool1, ...
 
     @classmethod
@@ -36,6 +39,7 @@ class Shared:
         model: torch.nn.Module,
         model_label: str = "",
         cache_mb: int = 512,
+        analysis: Sequence[str | os.PathLike] = (),
     ) -> Shared:
         """The catalog of `paths`, the model in eval mode and empty caches (`cache_mb` for frames)."""
         return cls(
@@ -44,5 +48,6 @@ class Shared:
             catalog=tuple(build_catalog(paths)),
             frame_cache=LruCache(cache_mb * 10**6),
             curve_store=CurveStore(),
+            timelines=TimelineStore(model, [Path(a) for a in analysis]),
             level_names=level_names(model),
         )

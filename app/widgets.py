@@ -12,6 +12,9 @@ import viser
 from app import assets, monitor
 from app.catalog import RecordingInfo
 from app.text import html_text, md_text
+from app.timeline import TIMELINE_JS
+from app.timeline_view import NO_MEASURE
+from pilotnet.analysis.timeline import MEASURES
 from pilotnet.explain.shift import DEFAULT_CLASS1_SHARE
 from pilotnet.options import DEFAULT_METHOD, METHODS
 
@@ -86,17 +89,22 @@ class Widgets:
         model_lines: Sequence[str] = (),
     ):
         self.client = client
-        gui = client.gui
+        gui = self.gui = client.gui
         gui.add_html(assets.style_html())
         gui.add_html(f"<style>{LAYOUT_CSS}</style>")
         gui.add_html(assets.script_html("slider_keys.js"))
         gui.add_html(assets.inline_script_html(SHIFT_TAB_JS))
+        gui.add_html(assets.inline_script_html(TIMELINE_JS))
         gui.add_html(
             f'<img src="{assets.logo_url()}" alt="PilotNet explorer" style="height:28px"/>'
         )
         n = max(1, catalog[first].frames) if catalog else 1
         with gui.add_folder("Recording"):
             self._add_browsing(gui, catalog, first, n)
+        with gui.add_folder("Worth a look", expand_by_default=False) as self.worth:
+            self.worth_note = gui.add_html("<small>the timeline is not ready yet</small>")
+        with gui.add_folder("Bookmarks", expand_by_default=False) as self.bookmarks:
+            self.bookmark = gui.add_button("Bookmark this frame")
         with gui.add_folder("Saliency"):
             self.method = gui.add_dropdown("Method", METHODS, initial_value=DEFAULT_METHOD)
         with gui.add_folder("Shift test"):
@@ -124,6 +132,13 @@ class Widgets:
         )
         self.rec_info = gui.add_html(recordings_table(catalog))
         self.frame = gui.add_slider("Frame", min=0, max=max(1, n - 1), step=1, initial_value=0)
+        self.timeline = gui.add_html("<small>timeline: waiting for the first frame</small>")
+        self.timeline_progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+        self.timeline_measure = gui.add_dropdown(
+            "Timeline",
+            (NO_MEASURE, *(label for label, _sign in MEASURES.values())),
+            initial_value=MEASURES["abs_error"][0],
+        )
         self.time = gui.add_markdown("t = 0.00 s")
         self.steps = gui.add_button_group("Step", ("<<", "<", ">", ">>"))
         self.play = gui.add_checkbox("Play", initial_value=False)

@@ -100,6 +100,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "shows it at once (default 512, the last 80 frames of 960x540; 0 keeps none)"
         ),
     )
+    p.add_argument(
+        "--analysis",
+        action="append",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="a folder of `pilotnet analyse` tables for the timeline (repeatable; a table "
+        "beside its log is found without it; otherwise the timeline is computed)",
+    )
     add_model_flags(p)
     p.set_defaults(func=run)
 
@@ -111,6 +120,7 @@ def serve(
     port: int = 8080,
     cache_mb: int = 512,
     options: ImportOptions | None = None,
+    analysis: list[Path] | None = None,
 ) -> int:
     """Run the explorer until interrupted; the lead's `pilotnet demo` calls this too."""
     check_address(host, port)  # before the model loads: at once
@@ -131,6 +141,7 @@ def serve(
             port,
             model_label=label,
             cache_mb=cache_mb,
+            analysis=list(analysis or []),
         )
         n_ok = sum(1 for i in explorer.catalog if not i.error)
         print(
@@ -165,4 +176,12 @@ def _network_warning(host: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    return serve(args.paths, args.model, args.host, args.port, args.cache_mb, import_options(args))
+    return serve(
+        args.paths,
+        args.model,
+        args.host,
+        args.port,
+        args.cache_mb,
+        import_options(args),
+        args.analysis,
+    )
