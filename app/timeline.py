@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from app.catalog import RecordingInfo
+from app.text import html_text
 from pilotnet.analysis.timeline import (
     MEASURES,
     TimelineData,
@@ -237,11 +238,11 @@ def timeline_svg(data: TimelineData, measure: str | None) -> str:
 
 
 def timeline_caption(data: TimelineData, measure: str | None) -> str:
-    """What the timeline shows, for the line under it (no string from a file in it)."""
+    """What the timeline shows, for the line under it (the source names a file: escaped)."""
     what = MEASURES[measure][0] if measure in MEASURES else "no measure"
     return (
         f"<small><span style='color:#ffa500'>model</span> and "
-        f"<span style='color:#3c8cff'>driver</span> 1/r; grey: {what}; {data.source}. "
+        f"<span style='color:#3c8cff'>driver</span> 1/r; grey: {what}; {html_text(data.source)}. "
         f"Click or drag to move to a frame.</small>"
     )
 

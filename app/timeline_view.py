@@ -9,7 +9,7 @@ import viser
 
 from app.catalog import RecordingInfo
 from app.state import TabState, ViewState
-from app.text import md_text
+from app.text import html_text
 from app.timeline import (
     TimelineKey,
     TimelineStore,
@@ -88,7 +88,7 @@ class TimelineView:
         elif isinstance(data, str):
             shown = ("error", key, data)
             if shown != self._shown:
-                self.w.timeline.content = f"<small>no timeline: {md_text(data)}</small>"
+                self.w.timeline.content = f"<small>no timeline: {html_text(data)}</small>"
                 self.w.timeline_progress.visible = False
         else:
             shown = ("data", key, measure)

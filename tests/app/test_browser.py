@@ -506,3 +506,30 @@ def test_moving_a_shift_slider_brings_the_shift_test_tab_forward(browser, explor
     wait_for(lambda: shift_tab.get_attribute("aria-selected") == "true", what="the Shift test tab")
     wait_for(lambda: session.snapshot().class1_shift == 1, what="the shift on the server")
     page.context.close()
+
+
+def test_a_click_on_the_timeline_and_a_worth_a_look_entry_move_the_frame(browser, explorer):
+    from app.timeline import WIDTH
+
+    page, session = open_tab(browser, explorer)
+    try:
+        svg = page.locator("svg[data-pilotnet-timeline]").first
+        svg.wait_for(timeout=60_000)  # computed in the background for this 12-frame log
+        box = svg.bounding_box()
+        page.mouse.click(box["x"] + 0.75 * box["width"], box["y"] + box["height"] / 2)
+        wait_for(lambda: session.snapshot().frame == round(0.75 * 11), what="frame 8")
+        marker = svg.locator("[data-marker]")
+        wait_for(
+            lambda: abs(float(marker.get_attribute("x1")) - 8 / 11 * WIDTH) < 0.5,
+            what="the marker at frame 8",
+        )
+        page.get_by_text("Worth a look", exact=True).first.click()
+        entries = page.get_by_role("button", name="frame ")
+        entries.first.wait_for()
+        frames = [int(t.split()[1].rstrip(":")) for t in entries.all_inner_texts()]
+        i = next(i for i, f in enumerate(frames) if f != 8)  # one that moves the frame
+        target = frames[i]
+        entries.nth(i).click()
+        wait_for(lambda: session.snapshot().frame == target, what=f"frame {target}")
+    finally:
+        page.context.close()
