@@ -111,7 +111,10 @@ class TimelineView:
         if name not in data.measures:
             return
         label, sign = MEASURES[name]
-        gap = max(10, data.total // 100)
+        # Samples up to three apart are one event: frames for a dense timeline, seconds for a
+        # sampled one.
+        stride = int(data.frames[1] - data.frames[0]) if len(data.frames) > 1 else 1
+        gap = 3 * max(1, stride)
         events = top_events(data.frames, data.measures[name], EVENTS_PER_MEASURE, gap, sign)
         with self.w.worth:
             for e in events:
