@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import io
 import os
+import warnings
 import zipfile
 from collections.abc import Callable
 from fractions import Fraction
@@ -220,6 +221,7 @@ def _fit(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 PREDICTED_TOPIC = "/pilotnet/predicted_steering"
 MASK_TOPIC = "/pilotnet/saliency_mask"
 SALIENT_TOPIC = "/pilotnet/salient_objects"
+BOOKMARK_TOPIC = "/pilotnet/bookmarks"  # the user's bookmarks (app.timeline), at their frames
 
 
 def export_analysed(
@@ -237,8 +239,9 @@ def export_analysed(
 
     Camera frames are copied as stored (raw-pixel logs get JPEG, quality 95); the driver's steering
     is kept as 1/m. Extra
-    topics: PREDICTED_TOPIC (JSON, 1/m), MASK_TOPIC (mono PNG, 66x200 mask) and SALIENT_TOPIC (the
-    camera frame with the mask lit, JPEG). Corrupt frames are skipped and counted in the metadata;
+    topics: PREDICTED_TOPIC (JSON, 1/m), MASK_TOPIC (mono PNG, the mask at the network's input
+    size), SALIENT_TOPIC (the camera frame with the mask lit, JPEG) and BOOKMARK_TOPIC (JSON, at
+    each frame the user bookmarked). Corrupt frames are skipped and counted in the metadata;
     a range whose every frame is corrupt is refused, and the output is never the input.
     """
     from pilotnet.logs.reader import open_recording
@@ -263,7 +266,8 @@ def export_analysed(
             source=f"pilotnet export analysed: {Path(recording).name} frames {frames[0]}..{frames[-1]}",
             jpeg_quality=95,
         ) as w:
-            failed = _write_analysed_frames(w, rec, frames, roi, analyzer, method, progress)
+            marks = _bookmarks_of(Path(recording))
+            failed = _write_analysed_frames(w, rec, frames, roi, analyzer, method, progress, marks)
             if len(failed) == len(frames):
                 raise _all_corrupt(recording, frames, failed)  # the writer drops its temporary
             skipped = len(failed)
@@ -280,8 +284,26 @@ def export_analysed(
     return out
 
 
+def _bookmarks_of(log: Path) -> set[int]:
+    """The log's bookmarks, for the analysed copy; a damaged sidecar is warned of and skipped."""
+    from app.timeline import read_bookmarks
+
+    try:
+        return set(read_bookmarks(log))
+    except PilotNetError as e:
+        warnings.warn(f"{e}; the analysed log gets no bookmarks", stacklevel=2)
+        return set()
+
+
 def _write_analysed_frames(
-    w, rec, frames: range, roi, analyzer: Analyzer, method: Method, progress: Progress | None
+    w,
+    rec,
+    frames: range,
+    roi,
+    analyzer: Analyzer,
+    method: Method,
+    progress: Progress | None,
+    bookmarks: frozenset[int] | set[int] = frozenset(),
 ) -> list[PilotNetError]:
     """Analyse and write each frame; the frames that could not be read are returned, not written."""
     failed: list[PilotNetError] = []
@@ -294,6 +316,8 @@ def _write_analysed_frames(
         a: FrameAnalysis = analyzer.analyse(frame.image, roi, method)
         # The camera frame as stored, bit for bit; pixels only for raw-image logs.
         _write_analysed_frame(w, frame, rec.encoded_image(i), a, method)
+        if i in bookmarks:
+            w.add_json(BOOKMARK_TOPIC, int(frame.timestamp_ns), {"frame": i, "bookmark": True})
         if progress:
             progress(k + 1, len(frames))
     return failed

@@ -235,3 +235,15 @@ def test_cli_export_says_skipped_frames_in_one_line_and_fails_on_an_all_corrupt_
     assert main(["export", "analysed", str(bad), "--out", str(target), "--model", "untrained"]) == 1
     assert "every frame of 0..1 is corrupt" in capsys.readouterr().err
     assert not target.exists()
+
+
+def test_the_analysed_log_carries_the_users_bookmarks_at_their_frames(model, tmp_path):
+    from app.timeline import write_bookmarks
+
+    log = write_drive(tmp_path / "drive.mcap", 5)
+    write_bookmarks(log, [1, 4])
+    out = export.export_analysed(log, tmp_path / "a.mcap", model, 0, 4)
+    with open_recording(out) as rec:
+        assert export.BOOKMARK_TOPIC in rec.topics
+        at = [rec.message_at(export.BOOKMARK_TOPIC, i, tolerance_s=0.0) for i in range(5)]
+        assert [m and m["frame"] for m in at] == [None, 1, None, None, 4]
