@@ -15,6 +15,7 @@ import viser
 from app.controls import Controls
 from app.downloads import Downloads
 from app.frames import FrameSource
+from app.link import LinkView
 from app.panels import PanelWorker
 from app.render import MonitorWorker, TimeText
 from app.shared import Shared
@@ -85,6 +86,8 @@ class ClientSession:
             self.tab, self.widgets, shared.timelines, self.frames.roi_for, self.warn_once
         )
         self.timeline.wire()
+        self.link = LinkView(self.tab, self.widgets, shared.model_label, self.warn_once)
+        self.link.wire()
 
     def _on_play(self) -> None:
         self.monitor.restart_clock()
@@ -106,6 +109,7 @@ class ClientSession:
         self.monitor.start()
         self.panels.start()
         self.timeline.start()
+        self.link.start()
 
     def close(self) -> None:
         """Stop the workers and the work under way (shift test, export): the tab is gone."""

@@ -11,6 +11,7 @@ import viser
 
 from app import assets, monitor
 from app.catalog import RecordingInfo
+from app.link import LINK_FIELD, LINK_JS
 from app.text import html_text, md_text
 from app.timeline import TIMELINE_JS
 from app.timeline_view import NO_MEASURE
@@ -95,6 +96,7 @@ class Widgets:
         gui.add_html(assets.script_html("slider_keys.js"))
         gui.add_html(assets.inline_script_html(SHIFT_TAB_JS))
         gui.add_html(assets.inline_script_html(TIMELINE_JS))
+        gui.add_html(assets.inline_script_html(LINK_JS))
         gui.add_html(
             f'<img src="{assets.logo_url()}" alt="PilotNet explorer" style="height:28px"/>'
         )
@@ -171,6 +173,8 @@ class Widgets:
         self.roi_save = gui.add_button("Save ROI next to the log")
 
     def _add_export(self, gui, n: int) -> None:
+        self.link_out = gui.add_html("")
+        self.link_in = gui.add_text(LINK_FIELD, initial_value="")  # hidden by LINK_JS
         self.export = gui.add_button("Export figure", icon=viser.Icon.PHOTO)
         self.fig_kind = gui.add_dropdown(
             "Paper figure", tuple(FIGURE_LABELS), initial_value=next(iter(FIGURE_LABELS))

@@ -533,3 +533,34 @@ def test_a_click_on_the_timeline_and_a_worth_a_look_entry_move_the_frame(browser
         wait_for(lambda: session.snapshot().frame == target, what=f"frame {target}")
     finally:
         page.context.close()
+
+
+def test_a_link_reopens_the_view_and_the_address_follows_the_state(browser, explorer):
+    import urllib.parse
+
+    before = set(explorer.sessions)
+    context = browser.new_context(viewport={"width": 1600, "height": 1000})
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    view = "rec=a_drive.mcap&frame=7&method=gradient&c1=6&c2=-4&whole=0&dilation=20"
+    try:
+        page.goto(explorer.url + "?" + view)
+        sid = wait_for(lambda: set(explorer.sessions) - before, what="a new session")
+        session = explorer.sessions[next(iter(sid))]
+        wait_for(lambda: session.snapshot().frame == 7, what="the link's frame", timeout=60)
+        s = session.snapshot()
+        assert (s.method, s.class1_shift, s.class2_shift, s.dilation_px) == ("gradient", 6, -4, 20)
+        session.update(frame=3)  # as a user's move would: the address follows
+        wait_for(
+            lambda: (
+                urllib.parse.parse_qs(
+                    urllib.parse.urlsplit(page.evaluate("location.href")).query
+                ).get("frame")
+                == ["3"]
+            ),
+            what="the address with frame 3",
+        )
+        assert not errors, errors
+    finally:
+        context.close()
