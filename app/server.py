@@ -34,12 +34,16 @@ class Explorer:
         cache_mb: int = 512,
         token: str | None = None,
         analysis: list[str | Path] | None = None,
+        compare: torch.nn.Module | None = None,
+        compare_label: str = "",
     ):
         """`token`: required in every websocket's URL; None makes one up when `host` is not
         loopback (the server is then reachable from the network), and requires none otherwise.
         `analysis`: folders holding `pilotnet analyse` tables (`<log name>.parquet`); a table
         beside its log is found without it."""
-        self.shared = Shared.build(paths, model, model_label, cache_mb, analysis or ())
+        self.shared = Shared.build(
+            paths, model, model_label, cache_mb, analysis or (), compare, compare_label
+        )
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         if token is None and not is_loopback(host):
             token = new_token()

@@ -12,6 +12,7 @@ import copy
 
 import viser
 
+from app.compare import CompareView
 from app.controls import Controls
 from app.downloads import Downloads
 from app.frames import FrameSource
@@ -46,6 +47,7 @@ class ClientSession:
             shared.model_label,
             levels,
             describe_model(shared.model),
+            compare=shared.compare is not None,
         )
         if getattr(shared.model, "notes", ()):
             client.add_notification(
@@ -88,6 +90,10 @@ class ClientSession:
         self.timeline.wire()
         self.link = LinkView(self.tab, self.widgets, shared.model_label, self.warn_once)
         self.link.wire()
+        self.compare: CompareView | None = None
+        if shared.compare is not None:
+            labels = (shared.model_label, shared.compare_label)
+            self.compare = CompareView(self.tab, self.widgets, shared.model, shared.compare, labels)
 
     def _on_play(self) -> None:
         self.monitor.restart_clock()
@@ -110,6 +116,8 @@ class ClientSession:
         self.panels.start()
         self.timeline.start()
         self.link.start()
+        if self.compare is not None:
+            self.compare.start()
 
     def close(self) -> None:
         """Stop the workers and the work under way (shift test, export): the tab is gone."""

@@ -31,6 +31,8 @@ class Shared:
     curve_store: CurveStore  # shift-test curves, computed once for all tabs
     timelines: TimelineStore  # the logs' timelines, read from analysis tables or computed
     level_names: tuple[str, ...] = ()  # VisualBackProp's levels, lowest first: conv1, pool1, ...
+    compare: torch.nn.Module | None = None  # `serve --compare`: a second model, side by side
+    compare_label: str = ""
 
     @classmethod
     def build(
@@ -40,6 +42,8 @@ class Shared:
         model_label: str = "",
         cache_mb: int = 512,
         analysis: Sequence[str | os.PathLike] = (),
+        compare: torch.nn.Module | None = None,
+        compare_label: str = "",
     ) -> Shared:
         """The catalog of `paths`, the model in eval mode and empty caches (`cache_mb` for frames)."""
         return cls(
@@ -48,6 +52,8 @@ class Shared:
             catalog=tuple(build_catalog(paths)),
             frame_cache=LruCache(cache_mb * 10**6),
             curve_store=CurveStore(),
-            timelines=TimelineStore(model, [Path(a) for a in analysis]),
+            timelines=TimelineStore(model, [Path(a) for a in analysis], compare),
+            compare=compare.eval() if compare is not None else None,
+            compare_label=compare_label,
             level_names=level_names(model),
         )

@@ -103,8 +103,13 @@ class TimelineStore:
     One background thread computes the logs asked for, in turn, with its own copy of the model.
     """
 
-    def __init__(self, model: torch.nn.Module, folders: Sequence[Path] = ()):
-        self._model = model
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        folders: Sequence[Path] = (),
+        compare: torch.nn.Module | None = None,
+    ):
+        self._model, self._compare = model, compare
         self.folders = tuple(Path(f) for f in folders)
         self._data: dict[TimelineKey, TimelineData | str] = {}  # str: why there is none
         self._progress: dict[TimelineKey, float] = {}
@@ -151,6 +156,7 @@ class TimelineStore:
         from pilotnet.logs.reader import open_recording
 
         model = copy.deepcopy(self._model).eval()
+        compare = copy.deepcopy(self._compare).eval() if self._compare is not None else None
         while not self._stop.is_set():
             with self._lock:
                 job = self._queue.pop(0) if self._queue else None
@@ -162,7 +168,7 @@ class TimelineStore:
             data: TimelineData | str | None
             try:
                 with open_recording(info.path) as rec:
-                    data = self._compute(model, rec, key)
+                    data = self._compute(model, rec, key, compare)
             except PilotNetError as e:
                 data = str(e)
             if data is None:
@@ -171,7 +177,7 @@ class TimelineStore:
                 self._data[key] = data
                 self.changed.notify_all()
 
-    def _compute(self, model, rec, key: TimelineKey) -> TimelineData | None:
+    def _compute(self, model, rec, key: TimelineKey, compare=None) -> TimelineData | None:
         def progress(f: float) -> None:
             with self.changed:
                 self._progress[key] = f
@@ -182,7 +188,9 @@ class TimelineStore:
 
         started = [time.monotonic()]
         frames = sample_frames(len(rec))
-        return compute_timeline(rec, model, key.roi, frames, progress, self._stop.is_set)
+        return compute_timeline(
+            rec, model, key.roi, frames, progress, self._stop.is_set, compare=compare
+        )
 
     def close(self) -> None:
         self._stop.set()
@@ -209,7 +217,9 @@ def timeline_svg(data: TimelineData, measure: str | None) -> str:
     """The timeline as an SVG: model (orange) and driver (blue) 1/r, the measure (grey) below."""
     total = max(2, data.total)
     x = data.frames / (total - 1) * WIDTH
-    lo, hi = _range(data.model, data.driver)
+    lo, hi = _range(
+        data.model, data.driver, *[v for k, v in data.measures.items() if k == "compare_model"]
+    )
     m = max(abs(lo), abs(hi))
     parts = [
         f'<rect x="0" y="0" width="{WIDTH}" height="{HEIGHT}" fill="#1e1e22"/>',
@@ -219,6 +229,11 @@ def timeline_svg(data: TimelineData, measure: str | None) -> str:
         f'<polyline fill="none" stroke="#ffa500" stroke-width="1" '
         f'points="{_points(x, data.model, -m, m, 2, STEER_H - 4)}"/>',
     ]
+    if "compare_model" in data.measures:  # the second model, purple
+        parts.append(
+            f'<polyline fill="none" stroke="#c080ff" stroke-width="1" '
+            f'points="{_points(x, data.measures["compare_model"], -m, m, 2, STEER_H - 4)}"/>'
+        )
     if measure and measure in data.measures:
         values = data.measures[measure]
         mlo, mhi = _range(values)
@@ -241,8 +256,10 @@ def timeline_caption(data: TimelineData, measure: str | None) -> str:
     """What the timeline shows, for the line under it (the source names a file: escaped)."""
     what = MEASURES[measure][0] if measure in MEASURES else "no measure"
     return (
-        f"<small><span style='color:#ffa500'>model</span> and "
-        f"<span style='color:#3c8cff'>driver</span> 1/r; grey: {what}; {html_text(data.source)}. "
+        "<small><span style='color:#ffa500'>model</span> and "
+        "<span style='color:#3c8cff'>driver</span>"
+        + (" and <span style='color:#c080ff'>B</span>" if "compare_model" in data.measures else "")
+        + f" 1/r; grey: {what}; {html_text(data.source)}. "
         f"Click or drag to move to a frame.</small>"
     )
 

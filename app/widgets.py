@@ -88,6 +88,7 @@ class Widgets:
         model_label: str = "",
         levels: int = 5,
         model_lines: Sequence[str] = (),
+        compare: bool = False,
     ):
         self.client = client
         gui = self.gui = client.gui
@@ -125,7 +126,7 @@ class Widgets:
                 gui.add_markdown(f"Model: <code>{md_text(model_label)}</code>")
             for line in model_lines:  # from the model's file and card: escaped
                 gui.add_markdown(md_text(line))
-        self._add_views(gui)
+        self._add_views(gui, compare)
 
     def _add_browsing(self, gui, catalog: Sequence[RecordingInfo], first: int, n: int) -> None:
         options = [i.label() for i in catalog] or ["(no recordings)"]
@@ -189,8 +190,8 @@ class Widgets:
         self.progress = gui.add_progress_bar(0.0, visible=False)
         self.cancel = gui.add_button("Cancel export", icon=viser.Icon.PLAYER_STOP, visible=False)
 
-    def _add_views(self, gui) -> None:
-        """The wide panel with the monitor, layers and shift-test images."""
+    def _add_views(self, gui, compare: bool = False) -> None:
+        """The wide panel with the monitor, layers and shift-test images (and the comparison)."""
         self.panel = gui.add_panel()
         with self.panel.add_tab("Monitor", icon=viser.Icon.DEVICE_DESKTOP):
             blank = monitor.placeholder("loading ...", (monitor.WIDTH, 540))
@@ -203,6 +204,11 @@ class Widgets:
             self.shift = gui.add_image(
                 monitor.placeholder("computing ...", (monitor.WIDTH, 300)), format="jpeg"
             )
+        if compare:
+            with self.panel.add_tab("Compare", icon=viser.Icon.ARROWS_LEFT_RIGHT):
+                self.compare = gui.add_image(
+                    monitor.placeholder("pause to compare", (monitor.WIDTH, 300)), format="jpeg"
+                )
         self.panel.dock_left()
         self.panel.set_width(monitor.WIDTH + 40)
         gui.main_panel.dock_right()  # the 3D view gets the middle, between monitor and controls

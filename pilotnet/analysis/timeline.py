@@ -81,6 +81,8 @@ def from_table(path: Path, total: int) -> TimelineData:
         return np.asarray(table.column(name).to_numpy(zero_copy_only=False), np.float64)[order]
 
     measures = {m: col(m) for m in MEASURES if m in names}
+    if "compare_steering_model" in names:  # `pilotnet analyse --compare`
+        measures["compare_model"] = col("compare_steering_model")
     return TimelineData(
         frames[order],
         total,
@@ -115,18 +117,22 @@ def compute_timeline(
     progress: Callable[[float], None] = lambda _f: None,
     stop: Callable[[], bool] = lambda: False,
     batch: int = 16,
+    compare: torch.nn.Module | None = None,
 ) -> TimelineData | None:
     """Model output, driver steering, mask centroid and stability on `frames` of `rec`.
 
     Stability is the correlation of each sampled frame's VisualBackProp mask with the previous
-    sampled frame's (consecutive frames when every frame is sampled). None when `stop()` said so.
+    sampled frame's (consecutive frames when every frame is sampled). With `compare`, a second
+    model (on its own crop): its output, the two outputs' difference and the mean absolute
+    difference of the two masks over the camera frame. None when `stop()` said so.
     """
     from pilotnet.explain.stability import correlation
     from pilotnet.explain.visualbackprop import visual_backprop
     from pilotnet.model.steering import model_input
 
     n = len(frames)
-    out = {k: np.full(n, np.nan) for k in ("model", "driver", "centroid_x", "stability")}
+    keys = ("model", "driver", "centroid_x", "stability", "compare", "mask_difference")
+    out = {k: np.full(n, np.nan) for k in keys}
     prev: np.ndarray | None = None
     for start in range(0, n, batch):
         if stop():
@@ -151,13 +157,38 @@ def compute_timeline(
                 if prev is not None and r > 0 and np.isfinite(out["model"][r - 1]):
                     out["stability"][r] = correlation(prev, mask)
                 prev = mask
+            if compare is not None:
+                _compare_batch(out, rows, images, masks, roi, compare)
         progress(min(1.0, (start + batch) / n))
     measures = {"centroid_x": out["centroid_x"], "stability": out["stability"]}
+    if compare is not None:
+        measures["compare_model"] = out["compare"]
+        measures["models_output_difference"] = out["model"] - out["compare"]
+        measures["models_mask_mean_abs_difference"] = out["mask_difference"]
     stride = int(frames[1] - frames[0]) if n > 1 else 1
     what = "every frame" if stride == 1 else f"every {stride}th frame"
     return TimelineData(
         frames, len(rec), out["model"], out["driver"], measures, f"computed, {what}"
     )
+
+
+def _compare_batch(out: dict, rows: list[int], images, masks: np.ndarray, roi, compare) -> None:
+    """The second model's outputs and mask differences for one batch, into `out`."""
+    from pilotnet.explain.visualbackprop import visual_backprop
+    from pilotnet.model.preprocess import mask_to_frame
+    from pilotnet.model.steering import model_input
+
+    roi_b = getattr(compare, "roi", None) or roi
+    with torch.no_grad():
+        vbp = visual_backprop(compare, model_input(compare, images, roi_b))
+    h, w = images[0].shape[:2]
+    sw, sh = 128, max(1, round(128 * h / w))  # the frame, small: both masks on the same grid
+    for r, ma, mb, y in zip(
+        rows, masks, vbp.mask[:, 0].numpy(), vbp.output[:, 0].numpy(), strict=True
+    ):
+        out["compare"][r] = float(y)
+        fa, fb = mask_to_frame(ma, roi, sw, sh), mask_to_frame(mb, roi_b, sw, sh)
+        out["mask_difference"][r] = float(np.abs(fa - fb).mean())
 
 
 @dataclass(frozen=True)

@@ -101,6 +101,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument(
+        "--compare",
+        default=None,
+        metavar="FILE",
+        help="a second model to show beside the first (a Compare tab, its output on the "
+        "timeline); the flags below are for --model, this one takes the card beside it",
+    )
+    p.add_argument(
         "--analysis",
         action="append",
         type=Path,
@@ -121,6 +128,7 @@ def serve(
     cache_mb: int = 512,
     options: ImportOptions | None = None,
     analysis: list[Path] | None = None,
+    compare: str | None = None,
 ) -> int:
     """Run the explorer until interrupted; the lead's `pilotnet demo` calls this too."""
     check_address(host, port)  # before the model loads: at once
@@ -129,6 +137,11 @@ def serve(
     m, label, notes = resolve_model(model, options)
     for note in notes:
         print(f"assumed: {note}")
+    cm, clabel = None, ""
+    if compare is not None:
+        cm, clabel, cnotes = resolve_model(compare)
+        for note in cnotes:
+            print(f"assumed for --compare: {note}")
     # viser is imported by the app only, never by pilotnet/
     from app.server import Explorer
     from app.threads import compute_threads
@@ -142,6 +155,8 @@ def serve(
             model_label=label,
             cache_mb=cache_mb,
             analysis=list(analysis or []),
+            compare=cm,
+            compare_label=clabel,
         )
         n_ok = sum(1 for i in explorer.catalog if not i.error)
         print(
@@ -184,4 +199,5 @@ def run(args: argparse.Namespace) -> int:
         args.cache_mb,
         import_options(args),
         args.analysis,
+        args.compare,
     )

@@ -1,0 +1,70 @@
+"""Two models side by side: the Compare tab and the second model on the timeline."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from app_helpers import road_frames, sensitive_model, write_drive
+from wire_helpers import wait_for
+
+from app.analysis import Analyzer
+from app.compare import compose_compare, difference_image
+from app.session import ClientSession
+from app.shared import Shared
+from pilotnet.analysis.timeline import compute_timeline
+from pilotnet.logs.reader import open_recording
+from pilotnet.model.roi import Roi
+
+
+def test_the_difference_is_orange_where_only_a_looks_and_purple_where_only_b_does():
+    frame = np.zeros((2, 2, 3), np.uint8)
+    ma = np.array([[1.0, 0.0], [0.0, 0.0]])
+    mb = np.array([[0.0, 1.0], [0.0, 0.0]])
+    img = difference_image(frame, ma, mb)
+    assert img[0, 0, 0] > img[0, 0, 2] and img[0, 1, 2] > img[0, 1, 0]
+    assert img[1, 1].tolist() == [0, 0, 0]
+
+
+def test_the_compare_panel_shows_both_models_on_the_frame():
+    frame = road_frames(1)[0]
+    a = Analyzer(sensitive_model(0)).analyse(frame, Roi())
+    b = Analyzer(sensitive_model(1)).analyse(frame, Roi(0.0, 0.5, 1.0, 0.4))
+    img = compose_compare(a, b, ("old", "new"))
+    assert img.dtype == np.uint8 and img.shape[1] == 960
+
+
+def test_the_timeline_carries_the_second_models_output_and_the_mask_difference(tmp_path):
+    log = write_drive(tmp_path / "d.mcap", n=3)
+    a, b = sensitive_model(0), sensitive_model(1)
+    with open_recording(log) as rec:
+        data = compute_timeline(rec, a, Roi(), np.arange(3), compare=b)
+        single = Analyzer(b).analyse(rec[1].image, Roi())
+    assert data is not None
+    assert data.measures["compare_model"][1] == pytest.approx(single.prediction, abs=2e-5)
+    diff = data.measures["models_output_difference"]
+    np.testing.assert_allclose(diff, data.model - data.measures["compare_model"])
+    assert np.all(data.measures["models_mask_mean_abs_difference"] > 0)
+    with open_recording(log) as rec:
+        same = compute_timeline(rec, a, Roi(), np.arange(3), compare=a)
+    np.testing.assert_allclose(same.measures["models_mask_mean_abs_difference"], 0, atol=1e-6)
+
+
+def test_a_tab_with_a_second_model_draws_the_compare_panel(tmp_path, viser_tab):
+    _server, client, _wire = viser_tab
+    torch.manual_seed(0)
+    shared = Shared.build(
+        [write_drive(tmp_path / "d.mcap", n=3)],
+        sensitive_model(0),
+        "old",
+        compare=sensitive_model(1),
+        compare_label="new",
+    )
+    session = ClientSession(shared, client)
+    session.start()
+    try:
+        assert session.compare is not None
+        wait_for(lambda: session.compare.image is not None, what="the compare panel")
+    finally:
+        session.close()
+        shared.timelines.close()
