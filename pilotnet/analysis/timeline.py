@@ -204,23 +204,23 @@ class Event:
 def top_events(
     frames: np.ndarray, values: np.ndarray, k: int = 5, gap: int = 10, sign: int = +1
 ) -> list[Event]:
-    """The `k` strongest events of a measure: its extreme sampled frames (the largest for sign +1,
-    the smallest for -1), taken in that order, where a frame less than `gap` frames from an event
-    found before it joins that event instead of starting one: each event is shown at its peak."""
+    """The `k` strongest events of a measure (its largest values for sign +1, smallest for -1).
+
+    The candidates are the 5k most extreme samples that are beyond the measure's median;
+    candidates less than `gap` frames apart, in frame order, form one event, shown at its peak.
+    """
     ok = np.isfinite(values)
     if not ok.any():
         return []
-    f, v = frames[ok], values[ok] * sign
-    order = np.argsort(-v, kind="stable")
-    events: list[list[int]] = []  # [peak index, first frame, last frame] in f
-    for i in order:
-        fi = int(f[i])
-        for e in events:
-            if e[1] - gap < fi < e[2] + gap:
-                e[1], e[2] = min(e[1], fi), max(e[2], fi)
-                break
-        else:
-            events.append([int(i), fi, fi])
-            if len(events) == k:
-                break
-    return [Event(int(f[i]), a, b, float(values[ok][i])) for i, a, b in events]
+    f, v, raw = frames[ok], values[ok] * sign, values[ok]
+    order = np.argsort(-v, kind="stable")[: 5 * k]
+    cand = np.sort(order[v[order] > np.median(v)])
+    if cand.size == 0:
+        cand = order[:1]
+    breaks = np.flatnonzero(np.diff(f[cand]) >= gap) + 1
+    events = []
+    for group in np.split(cand, breaks):
+        peak = group[np.argmax(v[group])]
+        events.append(Event(int(f[peak]), int(f[group[0]]), int(f[group[-1]]), float(raw[peak])))
+    events.sort(key=lambda e: -e.value * sign)
+    return events[:k]

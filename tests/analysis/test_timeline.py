@@ -119,3 +119,16 @@ def test_a_table_that_is_not_an_analysis_is_one_line_naming_it(tmp_path):
     (tmp_path / "junk.parquet").write_bytes(b"PAR1 not really")
     with pytest.raises(PilotNetError, match="junk.parquet: not a readable Parquet table"):
         from_table(tmp_path / "junk.parquet", 1)
+
+
+def test_events_never_overlap_and_each_is_shown_at_its_peak():
+    rng = np.random.default_rng(0)
+    frames = np.arange(0, 2000, 4)
+    values = np.convolve(rng.standard_normal(500), np.ones(9) / 9, mode="same")
+    events = top_events(frames, values, k=8, gap=12)
+    spans = sorted((e.first, e.last) for e in events)
+    assert all(a[1] < b[0] for a, b in zip(spans, spans[1:], strict=False))
+    for e in events:
+        inside = (frames >= e.first) & (frames <= e.last)
+        assert e.value == values[inside].max() and e.first <= e.frame <= e.last
+    assert [e.value for e in events] == sorted((e.value for e in events), reverse=True)
