@@ -109,7 +109,10 @@ def parse_fragment(text: str) -> LinkState:
     """A fragment as a LinkState; what is missing, malformed or out of range is left out."""
     if not isinstance(text, str) or len(text) > MAX_FRAGMENT:
         return LinkState()
-    values = urllib.parse.parse_qs(text, max_num_fields=20)
+    try:
+        values = urllib.parse.parse_qs(text, max_num_fields=20)
+    except ValueError:  # more fields than a link has
+        return LinkState()
     roi = None
     if "roi" in values:
         try:

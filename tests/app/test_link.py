@@ -26,6 +26,7 @@ def test_a_fragment_round_trips_the_state_and_drops_what_is_malformed():
         bad.frame is None and bad.class1_shift is None and bad.roi is None and bad.recording == "x"
     )
     assert parse_fragment("x" * 5000) == LinkState()
+    assert parse_fragment("&".join(f"k{i}=1" for i in range(50))) == LinkState()
 
 
 @pytest.fixture
