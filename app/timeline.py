@@ -11,10 +11,12 @@ Bookmarks are kept beside the log (`<log>.bookmarks.json`), never inside it.
 
 from __future__ import annotations
 
+import atexit
 import copy
 import json
 import threading
 import time
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -97,6 +99,17 @@ class TimelineKey:
     roi: Roi
 
 
+_STORES: weakref.WeakSet[TimelineStore] = weakref.WeakSet()
+
+
+@atexit.register
+def _stop_all() -> None:
+    """Stop and join every store's thread before the interpreter goes: a thread still inside
+    torch at exit aborts the process ("terminate called without an active exception")."""
+    for store in list(_STORES):
+        store.close(wait=5.0)
+
+
 class TimelineStore:
     """Timelines of the server's logs, shared by every tab: read from tables or computed.
 
@@ -119,6 +132,7 @@ class TimelineStore:
         self.changed = threading.Condition(self._lock)  # notified on progress and on results
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        _STORES.add(self)
 
     def get(self, key: TimelineKey, info: RecordingInfo) -> TimelineData | str | None:
         """The timeline for `key` (or why there is none); None while it is being computed."""
@@ -192,9 +206,12 @@ class TimelineStore:
             rec, model, key.roi, frames, progress, self._stop.is_set, compare=compare
         )
 
-    def close(self) -> None:
+    def close(self, wait: float = 0.0) -> None:
+        """Stop computing; `wait` seconds at most for the thread to finish its batch."""
         self._stop.set()
         self._wake.set()
+        if wait and self._thread is not None:
+            self._thread.join(wait)
 
 
 def _points(x: np.ndarray, y: np.ndarray, lo: float, hi: float, top: float, h: float) -> str:

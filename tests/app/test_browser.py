@@ -526,10 +526,11 @@ def test_a_click_on_the_timeline_and_a_worth_a_look_entry_move_the_frame(browser
         page.get_by_text("Worth a look", exact=True).first.click()
         entries = page.get_by_role("button", name="frame ")
         entries.first.wait_for()
-        frames = [int(t.split()[1].rstrip(":")) for t in entries.all_inner_texts()]
-        i = next(i for i, f in enumerate(frames) if f != 8)  # one that moves the frame
-        target = frames[i]
-        entries.nth(i).click()
+        target = int(entries.first.inner_text().split()[1].rstrip(":"))
+        away = 11 if target < 6 else 0  # first move off the event's frame, by the timeline
+        page.mouse.click(box["x"] + away / 11 * (box["width"] - 1), box["y"] + 5)
+        wait_for(lambda: session.snapshot().frame == away, what=f"frame {away}")
+        entries.first.click()
         wait_for(lambda: session.snapshot().frame == target, what=f"frame {target}")
     finally:
         page.context.close()
