@@ -443,7 +443,8 @@ def main() -> int:
     from playwright.sync_api import sync_playwright
 
     from app.threads import compute_threads
-    from pilotnet.model.checkpoint import SHIPPED_MODEL, resolve_model
+    from pilotnet.model.checkpoint import SHIPPED_MODEL
+    from pilotnet.model.steering import resolve_model
 
     spec = args.model or (None if SHIPPED_MODEL.exists() else "untrained")
     model, label, _ = resolve_model(spec)

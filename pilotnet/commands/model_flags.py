@@ -105,7 +105,7 @@ def resolve(args: argparse.Namespace) -> tuple[torch.nn.Module, str]:
     """The model `--model` and the flags name; prints what was assumed, one line each."""
     import sys
 
-    from pilotnet.model.checkpoint import resolve_model
+    from pilotnet.model.steering import resolve_model
 
     model, label, notes = resolve_model(args.model, import_options(args))
     for note in notes:

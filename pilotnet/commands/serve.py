@@ -132,7 +132,7 @@ def serve(
 ) -> int:
     """Run the explorer until interrupted; the lead's `pilotnet demo` calls this too."""
     check_address(host, port)  # before the model loads: at once
-    from pilotnet.model.checkpoint import resolve_model  # torch: only once the command runs
+    from pilotnet.model.steering import resolve_model  # torch: only once the command runs
 
     m, label, notes = resolve_model(model, options)
     for note in notes:
@@ -146,6 +146,11 @@ def serve(
     from app.server import Explorer
     from app.threads import compute_threads
 
+    extra: dict = {}  # what was asked for beyond the basics (the explorer's defaults otherwise)
+    if analysis:
+        extra["analysis"] = list(analysis)
+    if cm is not None:
+        extra.update(compare=cm, compare_label=clabel)
     with compute_threads(1):
         explorer = Explorer(
             list(paths) if paths else [BUNDLED_RECORDINGS],
@@ -154,9 +159,7 @@ def serve(
             port,
             model_label=label,
             cache_mb=cache_mb,
-            analysis=list(analysis or []),
-            compare=cm,
-            compare_label=clabel,
+            **extra,
         )
         n_ok = sum(1 for i in explorer.catalog if not i.error)
         print(

@@ -15,7 +15,6 @@ import datetime as _dt
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import torch
 
@@ -23,11 +22,8 @@ from pilotnet.atomic import write_atomically
 from pilotnet.errors import CheckpointError
 from pilotnet.model.network import PilotNet, PilotNetConfig
 from pilotnet.model.preprocess import COLOR_SPACE, INPUT_HEIGHT, INPUT_WIDTH, Roi
-from pilotnet.options import UNTRAINED, UNTRAINED_SEED
+from pilotnet.options import UNTRAINED_SEED
 from pilotnet.resources import package_path
-
-if TYPE_CHECKING:
-    from pilotnet.model.formats import ImportOptions
 
 FORMAT = "pilotnet-checkpoint"
 VERSION = 1
@@ -133,26 +129,3 @@ def untrained_model(seed: int = UNTRAINED_SEED) -> PilotNet:
     model.roi = Roi()
     model.provenance = {"data": f"none: untrained, torch.manual_seed({seed})"}
     return model
-
-
-def resolve_model(
-    spec: str | os.PathLike | None, options: ImportOptions | None = None
-) -> tuple[torch.nn.Module, str, list[str]]:
-    """The model a `--model` argument names, a label saying what it is, and what was assumed.
-
-    None is the shipped model, "untrained" a seeded random PilotNet, anything else a model file of
-    any kind `open_model` reads (`options`: what the file cannot say). A model that is not PilotNet
-    comes wrapped as a `SteeringModel`: its card's input, 1/r out.
-    """
-    if spec == UNTRAINED:
-        return untrained_model(), f"untrained (random weights, seed {UNTRAINED_SEED})", []
-    if not spec:
-        shipped = f"shipped model ({SHIPPED_MODEL.parent.name}/{SHIPPED_MODEL.name})"
-        return load_model(None), shipped, []
-    from pilotnet.model.formats import open_model
-    from pilotnet.model.steering import steering_model
-
-    loaded = open_model(spec, options)  # CheckpointError naming the file and what is wrong
-    if loaded.kind == "pilotnet checkpoint":
-        return load_model(spec), str(spec), []
-    return steering_model(loaded), f"{spec} ({loaded.kind})", list(loaded.notes)

@@ -151,8 +151,11 @@ def open_model(path: str | os.PathLike, options: ImportOptions | None = None) ->
         return LoadedModel(e.model, card, e.kind, p, e.notes + notes)
     try:
         blob = torch.load(p, map_location="cpu", weights_only=True)
-    except Exception:  # not a plain torch file; the state_dict reader says what it is
-        blob = None
+    except Exception as e:  # torch raises many kinds for a foreign or damaged file
+        raise CheckpointError(
+            f"{p}: not a PilotNet checkpoint, nor a Keras .h5, TorchScript, torch.export or "
+            f"PyTorch state_dict file ({state_dict.load_failure(e)})"
+        ) from None
     if isinstance(blob, dict) and blob.get("format") == "pilotnet-checkpoint":
         if blob.get("architecture") == "Chain":
             loaded = load_chain_checkpoint(p)

@@ -22,9 +22,12 @@ from torch import nn
 from pilotnet.model.card import InputSpec, ModelCard, OutputSpec
 from pilotnet.model.preprocess import INPUT_HEIGHT, INPUT_WIDTH, to_network_input
 from pilotnet.model.roi import Roi
+from pilotnet.options import UNTRAINED, UNTRAINED_SEED
 
 if TYPE_CHECKING:
-    from pilotnet.model.formats import LoadedModel
+    import os
+
+    from pilotnet.model.formats import ImportOptions, LoadedModel
 
 # PilotNet's own input: the card every model without one has.
 PILOTNET_INPUT = InputSpec(size=(INPUT_HEIGHT, INPUT_WIDTH), colour="YUV")
@@ -109,3 +112,27 @@ def model_input(
     """uint8 RGB camera frames -> float (B, 3, h, w) for `model`, cropped to `roi` (default: its own)."""
     spec = input_spec(model)
     return to_network_input(frames, roi or spec.crop, size=spec.size, colour=spec.colour)
+
+
+def resolve_model(
+    spec: str | os.PathLike | None, options: ImportOptions | None = None
+) -> tuple[torch.nn.Module, str, list[str]]:
+    """The model a `--model` argument names, a label saying what it is, and what was assumed.
+
+    None is the shipped model, "untrained" a seeded random PilotNet, anything else a model file of
+    any kind `open_model` reads (`options`: what the file cannot say). A model that is not PilotNet
+    comes wrapped as a `SteeringModel`: its card's input, 1/r out.
+    """
+    from pilotnet.model.checkpoint import SHIPPED_MODEL, load_model, untrained_model
+
+    if spec == UNTRAINED:
+        return untrained_model(), f"untrained (random weights, seed {UNTRAINED_SEED})", []
+    if not spec:
+        shipped = f"shipped model ({SHIPPED_MODEL.parent.name}/{SHIPPED_MODEL.name})"
+        return load_model(None), shipped, []
+    from pilotnet.model.formats import open_model
+
+    loaded = open_model(spec, options)  # CheckpointError naming the file and what is wrong
+    if loaded.kind == "pilotnet checkpoint":
+        return load_model(spec), str(spec), []
+    return steering_model(loaded), f"{spec} ({loaded.kind})", list(loaded.notes)

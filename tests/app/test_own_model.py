@@ -17,10 +17,9 @@ from app.session import ClientSession
 from app.shared import Shared
 from pilotnet.model.card import InputSpec, ModelCard, OutputSpec
 from pilotnet.model.chain import Affine, ChainNet
-from pilotnet.model.checkpoint import resolve_model
 from pilotnet.model.formats import ImportOptions
 from pilotnet.model.roi import Roi
-from pilotnet.model.steering import SteeringModel, describe_model
+from pilotnet.model.steering import SteeringModel, describe_model, resolve_model
 
 
 def own_model() -> SteeringModel:

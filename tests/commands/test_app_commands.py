@@ -9,7 +9,7 @@ from app_helpers import write_drive
 
 from pilotnet.cli import build_parser, main
 from pilotnet.errors import CheckpointError
-from pilotnet.model.checkpoint import resolve_model
+from pilotnet.model.steering import resolve_model
 
 
 def test_untrained_model_is_seeded_and_says_so():

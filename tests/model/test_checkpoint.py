@@ -89,7 +89,8 @@ def test_a_saved_checkpoint_has_ordinary_permissions(tmp_path):
 
 def test_untrained_model_is_seeded_and_leaves_the_global_rng_alone():
     """'--model untrained' gives the same weights every time and does not reseed the caller."""
-    from pilotnet.model.checkpoint import UNTRAINED, resolve_model
+    from pilotnet.model.steering import resolve_model
+    from pilotnet.options import UNTRAINED
 
     torch.manual_seed(123)
     expected_next = torch.rand(1)

@@ -10,10 +10,9 @@ from torch import nn
 
 from pilotnet import PilotNet, to_network_input, visual_backprop
 from pilotnet.model.card import InputSpec, ModelCard, OutputSpec
-from pilotnet.model.checkpoint import resolve_model
 from pilotnet.model.formats import ImportOptions
 from pilotnet.model.roi import Roi
-from pilotnet.model.steering import SteeringModel, input_spec, model_input
+from pilotnet.model.steering import SteeringModel, input_spec, model_input, resolve_model
 from pilotnet.options import OUTPUT_UNITS
 
 RALLY = Path(__file__).resolve().parents[2].parent / "shared/data/rally-estonia-pilotnet"
