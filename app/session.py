@@ -8,7 +8,10 @@ A tab is its state (`app.state`), its widgets (`app.widgets`) and what their cal
 
 from __future__ import annotations
 
+import atexit
 import copy
+import threading
+import weakref
 
 import viser
 
@@ -33,6 +36,7 @@ class ClientSession:
     def __init__(self, shared: Shared, client: viser.ClientHandle):
         self.shared = shared
         self.client = client
+        _SESSIONS.add(self)
         self.tab = TabState(shared.catalog)
         self.rendered = Rendered()
         self._told: set[tuple[str, str]] = set()
@@ -127,3 +131,24 @@ class ClientSession:
         self.curves.close()
         self.downloads.cancel()
         self.frames.close()
+
+    def join(self, timeout: float = 5.0) -> None:
+        """Wait for the tab's worker threads to end (after `close`), `timeout` seconds each."""
+        parts = (self.monitor, self.panels, self.curves, self.timeline, self.link, self.compare)
+        for part in parts:
+            thread = getattr(part, "_thread", None)
+            if isinstance(thread, threading.Thread) and thread.is_alive():
+                thread.join(timeout)
+
+
+_SESSIONS: weakref.WeakSet[ClientSession] = weakref.WeakSet()
+
+
+@atexit.register
+def _close_all() -> None:
+    """Close and join every tab still open when the interpreter exits: a worker thread still
+    inside torch then aborts the process ("terminate called without an active exception")."""
+    for session in list(_SESSIONS):
+        session.close()
+    for session in list(_SESSIONS):
+        session.join()
