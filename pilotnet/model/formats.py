@@ -1,5 +1,5 @@
 """Any model file, by what its bytes say: the project's checkpoints, Keras `.h5`, PyTorch
-state_dicts, TorchScript and `torch.export` archives; and the self-describing checkpoint an
+state_dicts, TorchScript and `torch.export` archives, ONNX files; and the self-describing checkpoint an
 imported model is written to.
 
 An imported checkpoint is a plain dict (read back with `weights_only=True`):
@@ -24,6 +24,7 @@ from pilotnet.errors import CheckpointError
 from pilotnet.model.card import CardError, InputSpec, ModelCard, card_beside, read_card
 from pilotnet.model.chain import ChainNet, chain_from_spec, chain_spec
 from pilotnet.model.exported import archive_kind
+from pilotnet.model.onnx import looks_like_onnx
 
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 CHAIN_VERSION = 2
@@ -56,7 +57,7 @@ class ImportOptions:
 
 
 def sniff(path: Path) -> str:
-    """'hdf5', 'torchscript', 'torch.export' or 'torch' (a torch.save file) from the bytes."""
+    """'hdf5', 'onnx', 'torchscript', 'torch.export' or 'torch' (a torch.save file) from the bytes."""
     try:
         with open(path, "rb") as f:
             head = f.read(8)
@@ -64,6 +65,8 @@ def sniff(path: Path) -> str:
         raise CheckpointError(f"{path}: cannot read ({e.strerror})") from None
     if head == HDF5_MAGIC:
         return "hdf5"
+    if looks_like_onnx(head, path):
+        return "onnx"
     kind = archive_kind(path)
     return kind if kind in ("torchscript", "torch.export") else "torch"
 
@@ -93,7 +96,7 @@ def _card_for(
 
 def open_model(path: str | os.PathLike, options: ImportOptions | None = None) -> LoadedModel:
     """A model from any supported file (see the module docstring), in eval mode on the CPU."""
-    from pilotnet.model import checkpoint, exported, keras, state_dict
+    from pilotnet.model import checkpoint, exported, keras, onnx, state_dict
 
     p, opts = Path(path), options or ImportOptions()
     if not p.is_file():
@@ -103,6 +106,10 @@ def open_model(path: str | os.PathLike, options: ImportOptions | None = None) ->
         k = keras.load_keras_h5(p, normalize=opts.normalize)
         card, notes = _card_for(p, opts, k.input_shape)
         return LoadedModel(k.model, card, "keras h5", p, k.notes + notes)
+    if kind == "onnx":
+        o = onnx.load_onnx(p, opts.normalize, opts.input_size)
+        card, notes = _card_for(p, opts, o.input_shape)
+        return LoadedModel(o.model, card, "onnx", p, o.notes + notes)
     if kind in ("torchscript", "torch.export"):
         e = exported.load_exported(
             p, opts.activation, opts.normalize, opts.input_size, opts.strides
