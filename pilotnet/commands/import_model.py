@@ -33,7 +33,7 @@ def _strides(text: str) -> list[int]:
 def register_kind(kinds: argparse._SubParsersAction) -> None:
     m = kinds.add_parser(
         "model",
-        help="a Keras .h5, PyTorch state_dict, TorchScript or torch.export file -> checkpoint",
+        help="a Keras .h5, PyTorch state_dict, TorchScript, torch.export or ONNX file -> checkpoint",
         description=(
             "Rebuild another framework's PilotNet-like model and write it, with its preprocessing "
             "and output unit (the model card), as one checkpoint. What the file cannot say is "

@@ -16,7 +16,8 @@ What maps (the graph must be one chain: each node reads the previous node's outp
   NHWC at the input is dropped (the chain takes NCHW, as the project's models do);
 - Gemm, or MatMul by a constant, as Linear; Dropout, Identity and a Cast to float as nothing;
 - Add, Sub, Mul, Div by a constant: before the first layer they are the normalisation (one scale
-  and offset for all channels); right after a conv or dense layer they are folded into its weights.
+  and offset, or one per channel folded into an unpadded first conv); right after a conv or dense
+  layer they are folded into its weights.
 
 Safety: the file is read whole only under `MAX_BYTES`, parsed from memory with no external data
 loaded (a tensor stored in another file is refused, no path the file names is opened), and the
@@ -29,7 +30,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import torch
@@ -217,8 +218,8 @@ class _Chain:
     shape: tuple[int, ...]  # (C, H, W) while an image, (n,) after the flatten
     batch: int = _BATCH  # the graph's fixed batch size, or _BATCH
     opset: int = 17  # of the default domain, for constants computed by the reference
-    scale: float = 1.0
-    offset: float = 0.0
+    scale: np.ndarray = field(default_factory=lambda: np.ones(1))  # (1,) or one per channel
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(1))
     normalised: bool = False  # the graph holds a normalisation
     input_nhwc: bool = False
     nhwc: bool = False  # a Transpose to NHWC waits for the flatten
@@ -253,8 +254,17 @@ class _Chain:
         self.shape = (c, h, w)
 
     def step(self, node: onnx.NodeProto) -> None:
+        """Map one node; attributes or inputs that do not fit its op are refused by its name."""
         if node.domain not in ("", "ai.onnx"):
             raise self.refuse(node, f"an operator of domain {node.domain!r} cannot be mapped")
+        if not node.output:
+            raise self.refuse(node, "a node without outputs")
+        try:
+            self._step(node)
+        except (ValueError, KeyError, TypeError, IndexError, StopIteration) as e:
+            raise self.refuse(node, f"malformed ({type(e).__name__}: {e})") from None
+
+    def _step(self, node: onnx.NodeProto) -> None:
         data = [i for i in node.input if i and i not in self.consts]
         if not data:
             self.consts[node.output[0]] = _fold(self, node)
@@ -299,13 +309,13 @@ def _fold(chain: _Chain, node: onnx.NodeProto) -> np.ndarray:
     if op == "Cast":
         return np.asarray(ins[0]).astype(helper.tensor_dtype_to_np_dtype(a["to"]))
     if op == "Gather":
-        return np.take(ins[0], np.asarray(ins[1], np.int64), axis=a.get("axis", 0))
+        return np.take(np.asarray(ins[0]), np.asarray(ins[1], np.int64), axis=a.get("axis", 0))
     if op in ("Unsqueeze", "Squeeze"):
         axes = a.get("axes", ins[1] if len(ins) > 1 else None)
         return _squeeze(op, np.asarray(ins[0]), None if axes is None else list(axes))
     if op == "Concat":
         return np.concatenate([np.atleast_1d(v) for v in ins if v is not None], axis=a["axis"])
-    if op not in _FOLDED or (op == "ConstantOfShape" and np.prod(ins[0]) > MAX_FOLDED):
+    if op not in _FOLDED or (op == "ConstantOfShape" and np.prod(np.asarray(ins[0])) > MAX_FOLDED):
         raise chain.refuse(node, "a computation on constants that cannot be mapped")
     return _evaluate(chain, node, ins)
 
@@ -320,7 +330,7 @@ def _evaluate(chain: _Chain, node: onnx.NodeProto, ins: list) -> np.ndarray:
     one.attribute.extend(node.attribute)
     try:
         feed = {n: v for n, v in zip(names, ins, strict=True) if n}
-        (out,) = ReferenceEvaluator(one, opsets={"": chain.opset}).run(None, feed)[:1]
+        out = cast(list, ReferenceEvaluator(one, opsets={"": chain.opset}).run(None, feed))[0]
     except Exception as e:  # the evaluator raises many kinds for inputs that do not fit
         raise chain.refuse(node, f"cannot be computed ({type(e).__name__}: {e})") from None
     return np.asarray(out)
@@ -430,8 +440,8 @@ def _pool(chain: _Chain, node: onnx.NodeProto, a: dict) -> None:
     if node.op_type.startswith("Global"):
         k, s = (h, w), (h, w)
     else:
-        k = tuple(int(v) for v in a["kernel_shape"])
-        s = tuple(int(v) for v in a.get("strides", [1, 1]))
+        ks, st = (int(v) for v in a["kernel_shape"]), (int(v) for v in a.get("strides", [1, 1]))
+        k, s = (next(ks), next(ks)), (next(st), next(st))
         pads = [int(v) for v in a.get("pads", [0, 0, 0, 0])]
         if any(pads) or a.get("auto_pad", "NOTSET") not in ("NOTSET", "VALID", ""):
             raise chain.refuse(node, "padded pooling cannot be mapped")
@@ -496,7 +506,14 @@ def _keeps_batch(target: np.ndarray, n: int, batch: int, allow_1d: bool) -> bool
 def _transpose(chain: _Chain, node: onnx.NodeProto, a: dict) -> None:
     perm = [int(v) for v in a.get("perm", [])]
     built = chain.features or chain.head
-    if perm == [0, 3, 1, 2] and not built and not chain.input_nhwc and len(chain.shape) == 3:
+    uniform = chain.scale.size == 1
+    if (
+        perm == [0, 3, 1, 2]
+        and not built
+        and uniform
+        and not chain.input_nhwc
+        and len(chain.shape) == 3
+    ):
         h, w, c = chain.shape  # the graph input was (B, H, W, C)
         chain.shape, chain.input_nhwc = (c, h, w), True
     elif perm == [0, 2, 3, 1] and len(chain.shape) == 3 and not chain.nhwc:
@@ -538,13 +555,8 @@ def _elementwise(chain: _Chain, node: onnx.NodeProto) -> None:
     if op == "Div" and not first:
         raise chain.refuse(node, "a constant divided by the data cannot be mapped")
     if not chain.features and not chain.head:
-        if k.size != 1 and not np.all(k == k.reshape(-1)[0]):
-            raise chain.refuse(
-                node,
-                "a normalisation per channel cannot be mapped onto one scale and offset "
-                "(give the model without it and --normalize)",
-            )
-        s, o = _affine(op, first, float(k.reshape(-1)[0]))
+        pairs = [_affine(op, first, float(v)) for v in _channel_vector(chain, node, k)]
+        s, o = (np.array(v) for v in zip(*pairs, strict=True))
         chain.scale, chain.offset = chain.scale * s, chain.offset * s + o
         chain.normalised = True
         return
@@ -557,12 +569,43 @@ def _elementwise(chain: _Chain, node: onnx.NodeProto) -> None:
     if k.size != 1 and not _per_output(k, n, isinstance(last, nn.Conv2d)):
         raise chain.refuse(node, f"a constant of shape {k.shape} does not act per output")
     vec = np.broadcast_to(k.reshape(-1), (n,))
-    s, o = zip(*(_affine(op, first, float(v)) for v in vec), strict=True)
+    scales, offsets = zip(*(_affine(op, first, float(v)) for v in vec), strict=True)
     assert last.bias is not None
     with torch.no_grad():
-        scale = torch.tensor(s, dtype=torch.float32)
+        scale = torch.tensor(scales, dtype=torch.float32)
         last.weight.mul_(scale.view(-1, *([1] * (last.weight.dim() - 1))))
-        last.bias.mul_(scale).add_(torch.tensor(o, dtype=torch.float32))
+        last.bias.mul_(scale).add_(torch.tensor(offsets, dtype=torch.float32))
+
+
+def _channel_vector(chain: _Chain, node: onnx.NodeProto, k: np.ndarray) -> np.ndarray:
+    """A normalisation constant as one value, or as one per channel of an NCHW image."""
+    if k.size == 1 or np.all(k == k.reshape(-1)[0]):
+        return k.reshape(-1)[:1]
+    c = chain.shape[0]
+    if len(chain.shape) == 3 and not chain.nhwc and list(k.shape) in ([c, 1, 1], [1, c, 1, 1]):
+        return k.reshape(-1)
+    raise chain.refuse(node, f"a constant of shape {k.shape} is not one value or one per channel")
+
+
+def _normaliser(path: Path, chain: _Chain) -> tuple[float, float, str | None]:
+    """The chain's one scale and offset; a per-channel one is folded into the first conv."""
+    s, o = chain.scale, chain.offset
+    if np.all(s == s[0]) and np.all(o == o[0]):
+        return float(s[0]), float(o[0]), None
+    first = chain.features[0]
+    if not isinstance(first, nn.Conv2d) or any(first.padding):
+        raise CheckpointError(
+            f"{path}: a normalisation per channel before a padded first conv cannot be mapped "
+            "(the padding would be normalised too)"
+        )
+    with torch.no_grad():  # conv(x * s + o) = conv with W * s, and b + sum(W * o)
+        ts = torch.tensor(s, dtype=torch.float32).view(1, -1, 1, 1)
+        to = torch.tensor(o, dtype=torch.float32).view(1, -1, 1, 1)
+        assert first.bias is not None
+        first.bias.add_((first.weight * to).sum((1, 2, 3)))
+        first.weight.mul_(ts)
+    text = ", ".join(f"x*{a:.4g}{b:+.4g}" for a, b in zip(s, o, strict=True))
+    return 1.0, 0.0, f"normalisation per channel ({text}) read from the graph, folded into conv 1"
 
 
 def _per_output(k: np.ndarray, n: int, conv: bool) -> bool:
@@ -605,7 +648,7 @@ def _reference_error(
         ref = ReferenceEvaluator(model)
         for x in xs:  # one image per run: the graph may be fixed to a batch of one
             feed = (x.permute(0, 2, 3, 1) if nhwc else x).numpy().astype(_INPUT_TYPES[elem])
-            (expected,) = ref.run(None, {name: feed})[:1]
+            expected = cast(list, ref.run(None, {name: feed}))[0]
             with torch.no_grad():
                 got = chain(x).numpy().reshape(-1)
             expected = np.asarray(expected, np.float64).reshape(-1)
@@ -651,8 +694,9 @@ def load_onnx(
     p = Path(path)
     model = _read(p)
     chain, name, dims, elem = _walk(p, model, input_size)
+    scale, offset, folded = _normaliser(p, chain)
     net = ChainNet(
-        Affine(chain.scale, chain.offset),
+        Affine(scale, offset),
         nn.Sequential(*chain.features),
         nn.Sequential(*chain.head),
     ).eval()
@@ -664,10 +708,10 @@ def load_onnx(
         )
     notes = [f"checked against the ONNX reference evaluator: max relative error {err:.1e}"]
     if chain.normalised:
-        notes.append(f"normalisation {_formula(chain.scale, chain.offset)} read from the graph")
+        notes.append(folded or f"normalisation {_formula(scale, offset)} read from the graph")
     if normalize is not None:
         user = Normalization.parse(normalize)
-        net.normalize = Affine(user.scale * chain.scale, user.offset * chain.scale + chain.offset)
+        net.normalize = Affine(user.scale * scale, user.offset * scale + offset)
         notes.append(f"normalisation {normalize} (given) applied before the graph")
     elif not chain.normalised:
         notes.append(

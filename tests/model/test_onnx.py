@@ -172,6 +172,30 @@ def test_a_normalisation_as_the_first_ops_becomes_the_chains_normaliser(tmp_path
     assert any(isinstance(m, nn.ZeroPad2d) for m in loaded.model.features)
 
 
+class PerChannel(nn.Module):
+    """ImageNet-style normalisation per colour channel, as torchvision pipelines write it."""
+
+    def __init__(self, pad: int = 0) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1))
+        self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1))
+        self.conv, self.fc = nn.Conv2d(3, 6, 5, 2, padding=pad), nn.Linear(6 * 14 * 14, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = (x / 255 - self.mean) / self.std
+        return self.fc(torch.relu(self.conv(x)).flatten(1))
+
+
+def test_a_normalisation_per_channel_is_folded_into_an_unpadded_first_conv(tmp_path):
+    torch.manual_seed(0)
+    net = PerChannel()
+    loaded = check_rebuilt(export(net, (1, 3, 32, 32), tmp_path / "pc.onnx"), net, (3, 32, 32))
+    assert any("normalisation per channel" in n for n in loaded.notes)
+    padded = export(PerChannel(pad=1), (1, 3, 30, 30), tmp_path / "padded.onnx")
+    with pytest.raises(CheckpointError, match="per channel before a padded first conv"):
+        open_model(padded)
+
+
 def test_a_tensorflow_style_nhwc_graph_rebuilds_with_the_nhwc_flatten(tmp_path):
     torch.manual_seed(0)
     net = KerasLayout()
