@@ -9,8 +9,8 @@ is refused by name instead of being carried along unexplained.
 
 What maps (the graph must be one chain: each node reads the previous node's output only):
 - Conv (square or not, explicit or SAME pads, no groups or dilation), a zero Pad before it,
-  BatchNormalization,
-  Relu, LeakyRelu, Elu, Tanh, Sigmoid, Softplus, MaxPool, AveragePool, GlobalAveragePool;
+  BatchNormalization, Relu, LeakyRelu, Elu, Tanh, Sigmoid, Softplus, MaxPool and AveragePool
+  (unpadded), GlobalAveragePool and GlobalMaxPool;
 - Flatten, or Reshape to (batch, -1), also with the shape computed from Shape/Gather/Concat; a
   Transpose to NHWC just before it (TensorFlow's flatten order) becomes `FlattenNHWC`, and one from
   NHWC at the input is dropped (the chain takes NCHW, as the project's models do);
@@ -45,6 +45,7 @@ if TYPE_CHECKING:
 MAX_BYTES = 256 * 2**20  # a PilotNet is about 1 MiB; far larger is not a steering chain
 MAX_NODES = 4096
 MAX_SIDE = 4096  # input height and width, as `pilotnet import model --input-size`
+MAX_BATCH = 64  # a graph fixed to a batch size is checked on batches of that size
 TOLERANCE = 1e-4  # max |rebuilt - reference| relative to the reference outputs' size
 _BATCH = -(2**40)  # stands for the batch size in shapes computed from the data (Shape nodes)
 _MODEL_TAGS = {0x12, 0x1A, 0x22, 0x28, 0x32, 0x3A, 0x42, 0x72}  # ModelProto fields 2..8, 14
@@ -174,8 +175,10 @@ def _input(
                 f"{path}: the graph's input size is not fixed ({dims}); give --input-size"
             )
         dims = _fill_size(dims, size)
-    if max(dims[1:]) > MAX_SIDE:
-        raise CheckpointError(f"{path}: input {dims[1:]} is over {MAX_SIDE} pixels a side")
+    if max(dims[1:]) > MAX_SIDE or dims[0] > MAX_BATCH:
+        raise CheckpointError(
+            f"{path}: input {dims} is over {MAX_SIDE} pixels a side or {MAX_BATCH} images"
+        )
     return inputs[0].name, [dims[0] or _BATCH, *dims[1:]], t.elem_type
 
 
@@ -636,17 +639,17 @@ def _reference_error(
     """Largest |chain - ReferenceEvaluator| over random images, relative to the outputs' size.
 
     `shape` is the chain's (C, H, W); `inp` is (whether the graph takes (B, H, W, C), its input's
-    element type).
+    element type, its fixed batch size or _BATCH).
     """
     from onnx.reference import ReferenceEvaluator
 
-    (c, h, w), (nhwc, elem) = shape, inp
+    (c, h, w), (nhwc, elem, batch) = shape, inp
     gen = torch.Generator().manual_seed(0)
-    xs = torch.round(torch.rand(3, 1, c, h, w, generator=gen) * 255)
+    xs = torch.round(torch.rand(3, max(batch, 1), c, h, w, generator=gen) * 255)
     worst = 0.0
     try:
         ref = ReferenceEvaluator(model)
-        for x in xs:  # one image per run: the graph may be fixed to a batch of one
+        for x in xs:  # one batch per run, of the graph's own size where it is fixed
             feed = (x.permute(0, 2, 3, 1) if nhwc else x).numpy().astype(_INPUT_TYPES[elem])
             expected = cast(list, ref.run(None, {name: feed}))[0]
             with torch.no_grad():
@@ -701,7 +704,9 @@ def load_onnx(
         nn.Sequential(*chain.head),
     ).eval()
     shape = _chw(dims, chain.input_nhwc)
-    err = _reference_error(p, model, net, name, shape, (chain.input_nhwc, elem))
+    if shape[0] != 3:
+        raise CheckpointError(f"{p}: the graph takes {shape[0]} channels, not a colour image")
+    err = _reference_error(p, model, net, name, shape, (chain.input_nhwc, elem, dims[0]))
     if err > TOLERANCE:
         raise CheckpointError(
             f"{p}: the rebuilt chain differs from the ONNX graph by {err:.2g} (relative)"
