@@ -489,6 +489,13 @@ def _flatten(chain: _Chain, node: onnx.NodeProto, a: dict) -> None:
     n = int(np.prod(chain.shape))
     if op == "Flatten":
         ok = int(a.get("axis", 1)) == 1
+    elif op == "Squeeze":  # (B, C, 1, 1), after a global pooling, to (B, C)
+        axes = a.get("axes", chain.const(node, 1, required=False))
+        if axes is None:  # every axis of size 1: a batch of one too
+            ok = chain.shape[1:] == (1, 1) and chain.batch != 1 and chain.shape[0] != 1
+        else:
+            spatial = sorted(int(v) % 4 for v in np.asarray(axes).reshape(-1)) == [2, 3]
+            ok = chain.shape[1:] == (1, 1) and spatial
     else:
         target = chain.const(node, 1) if op == "Reshape" else None
         ok = target is not None and _keeps_batch(target, n, chain.batch, False)

@@ -196,6 +196,36 @@ def test_a_normalisation_per_channel_is_folded_into_an_unpadded_first_conv(tmp_p
         open_model(padded)
 
 
+class GlobalPool(nn.Module):
+    """A global average pooling to the channels, then one dense layer."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.conv, self.fc = nn.Conv2d(3, 8, 3, 2), nn.Linear(8, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc(F.adaptive_avg_pool2d(F.elu(self.conv(x / 255)), 1).flatten(1))
+
+
+def test_a_global_pooling_squeezed_to_its_channels_is_a_flatten(tmp_path):
+    torch.manual_seed(0)
+    net = GlobalPool()
+    path = export(net, (1, 3, 24, 40), tmp_path / "g.onnx")
+    loaded = check_rebuilt(path, net, (3, 24, 40))
+    assert [lv.kind for lv in feature_levels(loaded.model)] == ["conv", "pool"]
+    # The same graph with the flatten written as other exporters do: Squeeze(axes=[2, 3]).
+    m = onnx.load(str(path))
+    (i,) = [k for k, n in enumerate(m.graph.node) if n.op_type == "Flatten"]
+    flat = m.graph.node[i]
+    axes = onnx.helper.make_tensor("axes", onnx.TensorProto.INT64, [2], [2, 3])
+    m.graph.initializer.append(axes)
+    squeeze = onnx.helper.make_node("Squeeze", [flat.input[0], "axes"], flat.output, "squeeze")
+    m.graph.node.remove(flat)
+    m.graph.node.insert(i, squeeze)
+    onnx.save(m, str(tmp_path / "squeezed.onnx"))
+    check_rebuilt(tmp_path / "squeezed.onnx", net, (3, 24, 40))
+
+
 def test_a_tensorflow_style_nhwc_graph_rebuilds_with_the_nhwc_flatten(tmp_path):
     torch.manual_seed(0)
     net = KerasLayout()
