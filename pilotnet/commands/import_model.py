@@ -12,7 +12,7 @@ from pilotnet.commands.model_flags import add_model_flags, import_options
 def register_kind(kinds: argparse._SubParsersAction) -> None:
     m = kinds.add_parser(
         "model",
-        help="a Keras .h5, PyTorch state_dict, TorchScript or torch.export file -> checkpoint",
+        help="a Keras .h5, PyTorch state_dict, TorchScript, torch.export or ONNX file -> checkpoint",
         description=(
             "Rebuild another framework's PilotNet-like model and write it, with its preprocessing "
             "and output unit (the model card), as one checkpoint. What the file cannot say is "
