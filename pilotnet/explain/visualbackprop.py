@@ -6,26 +6,34 @@ layer's kernel size and stride, weights 1 and bias 0, and multiplied with the av
 an intermediate mask. Repeated down to the input, the last mask is min-max normalised to [0, 1].
 
 A deconvolution with all-ones weights and a single channel is separable: along each axis, output
-position o receives input i when i*s - p <= o < i*s - p + k. So `up(X) = A_h @ X @ A_w^T` with two
-small 0/1 matrices, built once per model and input size. That is exact (the test compares it with a
-brute-force scatter loop) and costs two tiny matmuls instead of a ConvTranspose2d launch per level.
+position o receives input i when i*s - p <= o < i*s - p + k. Two exact ways to apply it, both
+checked against a brute-force scatter loop: `up(X) = A_h @ X @ A_w^T` with two small 0/1 matrices
+(two GEMMs, cheapest in calls where the maps are small), and k strided adds per axis (the scatter
+itself, vectorised: a few dozen additions per output value where the GEMMs do hundreds of
+multiply-adds, cheapest where the maps are large). Each level takes the cheaper one for its size.
 
-At batch 1 the arithmetic is negligible and the cost is the number of tensor operations, each some
-microseconds, so the code keeps that number down: PilotNet hands over its feature maps without
-forward hooks, the per-model plan is checked cheaply, and min-max uses amin/amax rather than the
-slower aminmax(dim). `benchmarks/bench_saliency.py` measures the result against the forward pass.
+The masks are computed once per forward pass: at batch 1 the arithmetic is negligible and the cost
+is the number of array operations, so on the CPU the chain runs in NumPy on the channel means (an
+operation there costs a fraction of a torch call) and the feature maps are averaged as the forward
+pass produces them, never kept. PilotNet hands its maps over without forward hooks; so does a
+`ChainNet` (an imported model) whose feature chain is a plain Sequential; any other model goes
+through hooks (`pilotnet.explain.hooks`). Other devices and dtypes take the same steps in torch.
+`benchmarks/bench_saliency.py` measures the result against the forward pass.
 """
 
 from __future__ import annotations
 
 import weakref
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 
+import numpy as np
 import torch
 from torch import nn
 
 from pilotnet.explain.hooks import layer_outputs
+from pilotnet.model.chain import ChainNet
 from pilotnet.model.network import PilotNet
 
 
@@ -185,34 +193,205 @@ def normalize_per_image(x: torch.Tensor) -> torch.Tensor:
     return (x - lo).div_((hi - lo).clamp_min_(torch.finfo(x.dtype).tiny))
 
 
+# --- the ones-weight deconvolution in NumPy ------------------------------------------------------
+
+# Up to this many multiply-adds per call a level's two GEMMs are cheaper than its box sums (fewer
+# calls); OpenBLAS also runs GEMMs this small on the calling thread, so no thread pool is woken.
+_GEMM_MAC_LIMIT = 150_000
+
+
+@dataclass(frozen=True)
+class _Axis:
+    """One axis of an up step: n_in values onto n_out positions, kernel k, stride s, padding p.
+
+    Output o receives input i when i*s <= o + p < i*s + k. Writing o + p = m*s + r (slot m, phase
+    r < s), those are i = m - t for t < terms[r] = ceil((k - r) / s): phase r of the output is a
+    running sum of terms[r] neighbouring inputs, a box sum. The input gets `lead` zeros in front
+    (so that input m - t exists for every slot) and is cut or padded to `slots` values after them;
+    windows[j - 1] is where the j-th term of every slot's sum lies in that padded input.
+    """
+
+    n_in: int
+    n_out: int
+    s: int
+    p: int
+    slots: int
+    terms: tuple[int, ...]
+    lead: int
+    windows: tuple[slice, ...]
+
+    @classmethod
+    def of(cls, n_in: int, n_out: int, k: int, s: int, p: int) -> _Axis:
+        slots = -(-(p + n_out) // s)
+        terms = tuple(max(0, -(-(k - r) // s)) for r in range(s))
+        lead = max(terms) - 1
+        windows = tuple(slice(lead - j, lead - j + slots) for j in range(max(terms)))
+        return cls(n_in, n_out, s, p, slots, terms, lead, windows)
+
+
+@dataclass(frozen=True)
+class _UpStep:
+    """up_j from one level's (h, w) onto the (H, W) below it: two GEMMs, or separable box sums."""
+
+    rows: _Axis
+    cols: _Axis
+    a_h: np.ndarray  # (H, h) 0/1
+    a_wt: np.ndarray  # (w, W) 0/1
+    macs: int  # multiply-adds of the two GEMMs per image, columns first
+    # For each column sum length nc: for each row sum length j, the (row, column) phases it fills.
+    phases: tuple[tuple[int, tuple[tuple[tuple[int, int], ...], ...]], ...]
+
+    @classmethod
+    def build(cls, level: _Level, size_in: tuple[int, int], size: tuple[int, int], dtype):
+        (kh, kw), (sh, sw), (ph, pw) = level.kernel, level.stride, level.padding
+        rows = _Axis.of(size_in[0], size[0], kh, sh, ph)
+        cols = _Axis.of(size_in[1], size[1], kw, sw, pw)
+        cpu = torch.device("cpu")
+        a_h, a_wt = _deconv_matrices(level, size_in, size, cpu, torch.float64)
+        (h, w), (hh, ww) = size_in, size
+        phases = tuple(
+            (
+                nc,
+                tuple(
+                    tuple(
+                        (r, c)
+                        for c, tc in enumerate(cols.terms)
+                        if tc == nc
+                        for r, tr in enumerate(rows.terms)
+                        if tr == j
+                    )
+                    for j in range(1, max(rows.terms) + 1)
+                ),
+            )
+            for nc in sorted(set(cols.terms) - {0})
+        )
+        a_h, a_wt = a_h.numpy().astype(dtype), a_wt.numpy().astype(dtype)
+        return cls(rows, cols, a_h, a_wt, h * w * ww + hh * h * ww, phases)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """(B, 1, h, w) -> (B, 1, H, W)."""
+        if x.shape[0] * self.macs <= _GEMM_MAC_LIMIT:
+            return self.a_h @ (x @ self.a_wt)  # columns first, as `_apply`
+        return self.box(x)
+
+    def box(self, x: np.ndarray) -> np.ndarray:
+        """The same up step as running column sums, then running row sums written into the
+        output's phases: a handful of additions per output value, none wasted on zeros."""
+        rows, cols, b = self.rows, self.cols, x.shape[0]
+        xp = np.zeros((b, 1, rows.lead + rows.slots, cols.lead + cols.slots), x.dtype)
+        hr, hc = min(rows.n_in, rows.slots), min(cols.n_in, cols.slots)
+        xp[..., rows.lead : rows.lead + hr, cols.lead : cols.lead + hc] = x[..., :hr, :hc]
+        col_sums, cur = {}, xp[..., cols.windows[0]]
+        for j in range(1, len(cols.windows)):
+            col_sums[j] = cur
+            cur = cur + xp[..., cols.windows[j]]
+        col_sums[len(cols.windows)] = cur
+        # (B, 1, row slot, row phase, column slot, column phase); a phase no input reaches stays 0
+        empty = 0 in rows.terms or 0 in cols.terms
+        shape = (b, 1, rows.slots, rows.s, cols.slots, cols.s)
+        out = np.zeros(shape, x.dtype) if empty else np.empty(shape, x.dtype)
+        for nc, by_length in self.phases:
+            a = col_sums[nc]
+            cur = a[..., rows.windows[0], :]
+            for j, targets in enumerate(by_length):
+                dsts = [out[:, :, :, r, :, c] for r, c in targets]
+                if j:
+                    cur = np.add(cur, a[..., rows.windows[j], :], out=dsts.pop(0) if dsts else None)
+                for d in dsts:
+                    np.copyto(d, cur)
+        full = out.reshape(b, 1, rows.slots * rows.s, cols.slots * cols.s)
+        return full[..., rows.p : rows.p + rows.n_out, cols.p : cols.p + cols.n_out]
+
+
+def _normalize_np(full: np.ndarray) -> np.ndarray:
+    """`normalize_per_image` in NumPy: the same float steps (subtract min, divide by span)."""
+    tiny = full.dtype.type(np.finfo(full.dtype).tiny)
+    if full.shape[0] == 1:  # scalars: no per-image arrays to build
+        lo, hi = full.min(), full.max()
+        span = hi - lo
+        span = span if span > tiny else tiny
+    else:
+        lo = full.min(axis=(1, 2, 3), keepdims=True)
+        hi = full.max(axis=(1, 2, 3), keepdims=True)
+        span = np.maximum(hi - lo, tiny)
+    out = np.subtract(full, lo)
+    return np.divide(out, span, out=out)
+
+
+@lru_cache(maxsize=64)
+def _mean_weights(channels: int, dtype: np.dtype) -> np.ndarray:
+    return np.full((1, channels), 1.0 / channels, dtype)
+
+
+def _mean_np(x: torch.Tensor) -> np.ndarray:
+    """Channel mean of (B, C, h, w) -> (B, 1, h, w): one (1, C) @ (C, h*w) GEMM per image, a
+    single call that reads the map once (a sum and a division are two)."""
+    b, c, h, w = x.shape
+    a = x.numpy()
+    return (_mean_weights(c, a.dtype) @ a.reshape(b, c, h * w)).reshape(b, 1, h, w)
+
+
+def _positive_mean_np(x: torch.Tensor) -> np.ndarray:
+    """`_mean_np` of the positive part (LeakyReLU, ELU: a negative activation means off)."""
+    b, c, h, w = x.shape
+    a = np.maximum(x.numpy(), 0)
+    return (_mean_weights(c, a.dtype) @ a.reshape(b, c, h * w)).reshape(b, 1, h, w)
+
+
+# --- one model's plan ----------------------------------------------------------------------------
+
+
+def _direct_kind(model: nn.Module, taps: list[nn.Module]) -> str | None:
+    """'pilotnet' or 'chain' where the feature maps can be taken without hooks, else None.
+
+    A ChainNet qualifies when its forward is ChainNet's and its features are a plain Sequential
+    holding every tap as a direct child: walking that Sequential is then its forward pass.
+    """
+    if isinstance(model, PilotNet) and type(model).forward is PilotNet.forward:
+        return "pilotnet"
+    if (
+        isinstance(model, ChainNet)
+        and type(model).forward is ChainNet.forward
+        and type(model.features) is nn.Sequential
+        and {id(t) for t in taps} <= {id(m) for m in model.features}
+    ):
+        return "chain"
+    return None
+
+
 class ModelPlan:
     """What VisualBackProp needs to know about one model, worked out once (see `model_plan`)."""
 
     def __init__(self, model: nn.Module):
-        # PilotNet hands its feature maps over directly; any other chain goes through hooks.
-        self.direct = isinstance(model, PilotNet) and type(model).forward is PilotNet.forward
-        self.key = self.key_of(model)
         self.steps = feature_levels(model)
         self.pairs = [(s.module, s.tap) for s in self.steps]
         self.levels = [s.level for s in self.steps]
+        # PilotNet and plain ChainNets hand their feature maps over directly; others use hooks.
+        self.direct = _direct_kind(model, [s.tap for s in self.steps])
+        self.key = self.key_of(model)
+        self.tap_ids = frozenset(id(s.tap) for s in self.steps)
         # Read only the positive part where an activation lets negatives through (see ACTIVATIONS).
-        self.keep = (
-            _channel_mean
-            if all(isinstance(s.tap, (nn.ReLU, *_POOLS)) for s in self.steps)
-            else _positive_channel_mean
-        )
+        relu_only = all(isinstance(s.tap, (nn.ReLU, *_POOLS)) for s in self.steps)
+        self.keep = _channel_mean if relu_only else _positive_channel_mean
+        self.keep_np = _mean_np if relu_only else _positive_mean_np
         self.matrices: dict[tuple, list[tuple[torch.Tensor, torch.Tensor]]] = {}
+        self.ups: dict[tuple, list[_UpStep]] = {}
 
     def key_of(self, model: nn.Module) -> tuple[int, ...]:
         """The identities of the layers the plan was derived from; a swapped layer changes it.
 
         Walking all of a model's modules is a sizeable share of VisualBackProp's own work at
-        batch 1, so for PilotNet only its feature chain is checked.
+        batch 1, so where the feature chain is a Sequential walked directly only it is checked.
         """
         if self.direct:
-            assert isinstance(model, PilotNet)
-            return (id(model.features), *map(id, model.features))
+            features = model.features
+            assert isinstance(features, nn.Sequential)
+            return (id(features), *map(id, features))
         return tuple(map(id, model.modules()))
+
+    def _sizes(self, averaged: list, images: torch.Tensor):
+        sizes = [(a.shape[-2], a.shape[-1]) for a in averaged]
+        return sizes, [(images.shape[-2], images.shape[-1])] + sizes[:-1]  # up_j lands on below[j]
 
     def deconv_matrices(
         self, averaged: list[torch.Tensor], images: torch.Tensor
@@ -222,14 +401,24 @@ class ModelPlan:
         key = (images.shape[-2], images.shape[-1], images.device, dtype)
         mats = self.matrices.get(key)
         if mats is None:
-            sizes = [(a.shape[-2], a.shape[-1]) for a in averaged]
-            below = [(images.shape[-2], images.shape[-1])] + sizes[:-1]  # up_j lands on these
+            sizes, below = self._sizes(averaged, images)
             mats = [
                 _deconv_matrices(lv, sizes[j], below[j], images.device, dtype)
                 for j, lv in enumerate(self.levels)
             ]
             self.matrices[key] = mats
         return mats
+
+    def up_steps(self, averaged: list[np.ndarray], images: torch.Tensor) -> list[_UpStep]:
+        """The NumPy up_j of every level j, built once per input size and dtype."""
+        key = (images.shape[-2], images.shape[-1], averaged[0].dtype)
+        ups = self.ups.get(key)
+        if ups is None:
+            sizes, below = self._sizes(averaged, images)
+            dt = averaged[0].dtype
+            ups = [_UpStep.build(lv, sizes[j], below[j], dt) for j, lv in enumerate(self.levels)]
+            self.ups[key] = ups
+        return ups
 
 
 _PLANS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -247,11 +436,14 @@ def model_plan(model: nn.Module, plan: ModelPlan | None = None) -> ModelPlan:
 
 
 def _has_own_hooks(model: nn.Module) -> bool:
-    """Whether calling `model` itself would run hooks that the direct path would skip."""
+    """Whether calling `model` (or its features Sequential) would run hooks a direct walk skips."""
     g = nn.modules.module
+    f = model.features
     return bool(
         model._forward_hooks
         or model._forward_pre_hooks
+        or f._forward_hooks
+        or f._forward_pre_hooks
         or g._global_forward_hooks
         or g._global_forward_pre_hooks
     )
@@ -265,13 +457,24 @@ def _positive_channel_mean(x: torch.Tensor) -> torch.Tensor:
     return x.clamp(min=0).mean(1, keepdim=True)  # LeakyReLU / ELU: negative means off
 
 
-def _averaged_maps(
-    model: nn.Module, plan: ModelPlan, images: torch.Tensor
-) -> tuple[torch.Tensor, list[torch.Tensor]]:
-    """The model's output and each conv layer's channel-mean map after ReLU, in one forward pass."""
+def _walk_chain(model: ChainNet, plan: ModelPlan, images: torch.Tensor, keep: Callable) -> tuple:
+    """ChainNet's forward pass written out, keeping `keep(map)` at each tap as it goes by."""
+    x = model.normalize(images)
+    kept = []
+    for layer in model.features:
+        x = layer(x)
+        if id(layer) in plan.tap_ids:
+            kept.append(keep(x))
+    return model.head(x), kept
+
+
+def _averaged_maps(model: nn.Module, plan: ModelPlan, images: torch.Tensor, keep: Callable):
+    """The model's output and `keep` of each tap's map (the channel mean), in one forward pass."""
     if plan.direct and not _has_own_hooks(model):
-        return model.forward_with_features(images, keep=_channel_mean)  # type: ignore[operator]
-    with layer_outputs([tap for _module, tap in plan.pairs], plan.keep) as averaged:
+        if plan.direct == "pilotnet":
+            return model.forward_with_features(images, keep=keep)  # type: ignore[operator]
+        return _walk_chain(model, plan, images, keep)  # type: ignore[arg-type]
+    with layer_outputs([tap for _module, tap in plan.pairs], keep) as averaged:
         output = model(images)  # (B, 1)
     return output, averaged
 
@@ -279,12 +482,19 @@ def _averaged_maps(
 def visual_backprop(model: nn.Module, images: torch.Tensor) -> VisualBackPropResult:
     """VisualBackProp masks for a batch of network inputs (B, C, H, W), with the model's output.
 
-    One forward pass, no gradients. For PilotNet the feature maps come straight from
-    `PilotNet.forward_with_features`; for any other Conv2d + ReLU chain, hooks on the ReLUs collect
-    them and are removed before returning, also when the forward pass raises. The per-model plan
-    is cached; `pilotnet.explain.methods.VisualBackProp` holds it instead, for calls per batch.
+    One forward pass, no gradients. PilotNet and ChainNet hand over their feature maps directly;
+    for any other Conv2d + ReLU chain, hooks on the ReLUs collect them and are removed before
+    returning, also when the forward pass raises. The per-model plan is cached;
+    `pilotnet.explain.methods.VisualBackProp` holds it instead, for calls per batch.
     """
     return visual_backprop_with_plan(model, model_plan(model), images)
+
+
+def _check_count(plan: ModelPlan, averaged: list) -> None:
+    if len(averaged) != len(plan.pairs):
+        raise RuntimeError(
+            f"expected {len(plan.pairs)} feature maps, the forward pass gave {len(averaged)}"
+        )
 
 
 @torch.no_grad()
@@ -292,13 +502,26 @@ def visual_backprop_with_plan(
     model: nn.Module, plan: ModelPlan, images: torch.Tensor
 ) -> VisualBackPropResult:
     """`visual_backprop` with the model's plan (`model_plan(model)`) given."""
-    output, averaged = _averaged_maps(model, plan, images)
-    if len(averaged) != len(plan.pairs):
-        raise RuntimeError(
-            f"expected {len(plan.pairs)} feature maps, the forward pass gave {len(averaged)}"
-        )
-    mats = plan.deconv_matrices(averaged, images)
+    if images.device.type != "cpu" or images.dtype not in (torch.float32, torch.float64):
+        return _torch_vbp(model, plan, images)
+    output, averaged = _averaged_maps(model, plan, images, plan.keep_np)
+    _check_count(plan, averaged)
+    ups = plan.up_steps(averaged, images)
+    n = len(averaged)
+    intermediate = [averaged[-1]] * n  # (B, 1, 1, 18) at the top
+    for i in range(n - 2, -1, -1):
+        intermediate[i] = averaged[i] * ups[i + 1](intermediate[i + 1])
+    mask = _normalize_np(ups[0](intermediate[0]))  # (B, 1, 66, 200)
+    avg_t = [torch.from_numpy(a) for a in averaged]
+    inter_t = [torch.from_numpy(a) for a in intermediate[:-1]] + [avg_t[-1]]
+    return VisualBackPropResult(avg_t, inter_t, torch.from_numpy(mask), output)
 
+
+def _torch_vbp(model: nn.Module, plan: ModelPlan, images: torch.Tensor) -> VisualBackPropResult:
+    """The same steps in torch, for devices and dtypes NumPy does not have."""
+    output, averaged = _averaged_maps(model, plan, images, plan.keep)
+    _check_count(plan, averaged)
+    mats = plan.deconv_matrices(averaged, images)
     n = len(averaged)
     intermediate: list[torch.Tensor] = [averaged[-1]] * n  # (B, 1, 1, 18) at the top
     for i in range(n - 2, -1, -1):
