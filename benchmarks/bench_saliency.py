@@ -1,27 +1,41 @@
 """Cost of each saliency method against the forward pass alone, at batch 1 and 64, in one run.
 
-Prints a Markdown table: median milliseconds per call and the ratio to the forward pass measured
-in the same run (this machine is shared and noisy; ratios travel better than milliseconds). Rows:
-forward alone, then every method of the registry (`pilotnet.explain.methods.REGISTRY`, by its
-label), each built once for the model and called per batch as the explorer does, then, for
-reference, VisualBackProp as a straightforward ConvTranspose2d chain (the usual port).
+Prints Markdown, all medians of interleaved calls (this machine is shared and noisy; ratios to the
+forward pass measured in the same run travel better than milliseconds), with the load average:
 
-    python benchmarks/bench_saliency.py [--repeats 30] [--batches 1 64]
+1. a profile of one frame (batch 1): forward + VisualBackProp stage by stage;
+2. forward + VisualBackProp against the forward pass for PilotNet and for an imported `ChainNet`
+   (the Rally Estonia state_dict through `open_model`, else a stand-in of the same layers), with
+   the masks' max abs difference to `frozen_vbp`, a frozen copy of the implementation before
+   issue 19 (torch GEMM chain, hooks or PilotNet's own map hand-over);
+3. every method of the registry (`pilotnet.explain.methods.REGISTRY`, by its label), each built
+   once for the model and called per batch as the explorer does, and, for reference,
+   VisualBackProp as a straightforward ConvTranspose2d chain (the usual port). `--vbp-only` skips it.
+
+    python benchmarks/bench_saliency.py [--repeats 30] [--batches 1 64] [--vbp-only]
+        [--threads N] [--clock wall|cpu]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import torch
 from torch import nn
 
 from pilotnet import PilotNet
-from pilotnet.explain.methods import REGISTRY
+from pilotnet.explain import visualbackprop as vbp
+from pilotnet.explain.methods import REGISTRY, VisualBackProp
 from pilotnet.explain.visualbackprop import conv_relu_layers, normalize_per_image
+
+RALLY = (
+    Path(__file__).resolve().parents[1].parent / "shared/data/rally-estonia-pilotnet/nvidia-v2.pt"
+)
 
 
 def convtranspose_vbp(model: nn.Module, x: torch.Tensor) -> torch.Tensor:
@@ -54,6 +68,59 @@ def convtranspose_vbp(model: nn.Module, x: torch.Tensor) -> torch.Tensor:
             h.remove()
 
 
+# --- frozen copy of VisualBackProp before issue 19: the reference the masks are compared with ---
+
+
+def _frozen_matrix(n_in: int, n_out: int, k: int, s: int, p: int) -> torch.Tensor:
+    o, i = torch.arange(n_out).unsqueeze(1), torch.arange(n_in).unsqueeze(0)
+    return ((o >= i * s - p) & (o < i * s - p + k)).float()
+
+
+def _frozen_apply(a_h: torch.Tensor, a_wt: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    b, _, h, w = x.shape
+    if b == 1:
+        return (a_h @ (x.view(h, w) @ a_wt)).view(1, 1, a_h.shape[0], a_wt.shape[1])
+    return torch.matmul(a_h, x.view(b, h, w) @ a_wt).view(b, 1, a_h.shape[0], a_wt.shape[1])
+
+
+def frozen_vbp(model: nn.Module, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """(mask, intermediate) as the implementation before issue 19 computed them, float32 torch:
+    channel means after each tap (positive part unless every tap is a ReLU or pooling), up steps
+    as A_h @ X @ A_w^T, pointwise products, one min-max; the matrices are rebuilt every call."""
+    steps = vbp.feature_levels(model)
+    relu = all(isinstance(s.tap, (nn.ReLU, nn.MaxPool2d, nn.AvgPool2d)) for s in steps)
+    averaged: list[torch.Tensor] = []
+
+    def keep(_m, _i, out):
+        averaged.append((out if relu else out.clamp(min=0)).mean(1, keepdim=True))
+
+    hooks = [s.tap.register_forward_hook(keep) for s in steps]
+    try:
+        with torch.no_grad():
+            model(x)
+    finally:
+        for h in hooks:
+            h.remove()
+    sizes = [tuple(a.shape[-2:]) for a in averaged]
+    below = [tuple(x.shape[-2:])] + sizes[:-1]
+    mats = []
+    for j, s in enumerate(steps):
+        (kh, kw), (sh, sw), (ph, pw) = s.level.kernel, s.level.stride, s.level.padding
+        a_h = _frozen_matrix(sizes[j][0], below[j][0], kh, sh, ph)
+        a_w = _frozen_matrix(sizes[j][1], below[j][1], kw, sw, pw)
+        mats.append((a_h, a_w.T.contiguous()))
+    inter = [averaged[-1]] * len(averaged)
+    for i in range(len(averaged) - 2, -1, -1):
+        inter[i] = averaged[i] * _frozen_apply(*mats[i + 1], inter[i + 1])
+    full = _frozen_apply(*mats[0], inter[0]).flatten(1)
+    lo, hi = full.amin(1).view(-1, 1), full.amax(1).view(-1, 1)
+    mask = (full - lo).div_((hi - lo).clamp_min_(torch.finfo(full.dtype).tiny))
+    return mask.view(x.shape[0], 1, *x.shape[-2:]), inter
+
+
+CLOCK: Callable[[], float] = time.perf_counter  # --clock cpu: this thread's CPU time instead
+
+
 def measure_interleaved(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
     """Median wall time in ms of each function, calling them in turn (A B C A B C ...).
 
@@ -65,9 +132,9 @@ def measure_interleaved(fns: dict[str, Callable[[], object]], repeats: int) -> d
     times: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(repeats):
         for name, fn in fns.items():
-            t0 = time.perf_counter()
+            t0 = CLOCK()
             fn()
-            times[name].append((time.perf_counter() - t0) * 1e3)
+            times[name].append((CLOCK() - t0) * 1e3)
     return {name: statistics.median(ts) for name, ts in times.items()}
 
 
@@ -85,36 +152,171 @@ def methods(model: nn.Module) -> dict[str, Callable[[torch.Tensor], object]]:
     return table
 
 
+def imported_chain() -> tuple[nn.Module, tuple[int, int], str]:
+    """The Rally Estonia PilotNet (BatchNorm after every conv) through `open_model`, as the
+    explorer opens it; without ../shared, a ChainNet of the same layers with random weights."""
+    from pilotnet.model.chain import ChainNet
+    from pilotnet.model.formats import open_model
+
+    if RALLY.exists():
+        loaded = open_model(RALLY)
+        return loaded.model, tuple(loaded.card.input.size), "Rally Estonia ChainNet (open_model)"
+    torch.manual_seed(1)
+    layers: list[nn.Module] = []
+    for cin, cout, k, st in [
+        (3, 24, 5, 2),
+        (24, 36, 5, 2),
+        (36, 48, 5, 2),
+        (48, 64, 3, 1),
+        (64, 64, 3, 1),
+    ]:
+        layers += [nn.Conv2d(cin, cout, k, st), nn.BatchNorm2d(cout), nn.ReLU()]
+    head = nn.Sequential(nn.Flatten(), nn.Linear(64 * 26, 100), nn.ReLU(), nn.Linear(100, 1))
+    return (
+        ChainNet(nn.Identity(), nn.Sequential(*layers), head).eval(),
+        (66, 261),
+        "stand-in ChainNet",
+    )
+
+
+def stage_profile(model: nn.Module, x: torch.Tensor, repeats: int) -> dict[str, float]:
+    """Median microseconds of each stage of forward + VisualBackProp on `x`, interleaved."""
+    plan = vbp.model_plan(model)
+    with torch.no_grad():
+        _, averaged = vbp._averaged_maps(model, plan, x, plan.keep_np)
+    ups = plan.up_steps(averaged, x)
+    inter = [averaged[-1]] * len(averaged)
+    for i in range(len(averaged) - 2, -1, -1):
+        inter[i] = averaged[i] * ups[i + 1](inter[i + 1])
+    full = ups[0](inter[0])
+    raw = [ups[i + 1](inter[i + 1]) for i in range(len(averaged) - 1)]
+
+    def forward():
+        with torch.no_grad():
+            model(x)
+
+    def forward_keeping_means():
+        with torch.no_grad():
+            vbp._averaged_maps(model, plan, x, plan.keep_np)
+
+    fns: dict[str, Callable[[], object]] = {
+        "forward alone": forward,
+        "forward keeping the channel means": forward_keeping_means,
+    }
+    for j, up in enumerate(ups):
+        kind = "2 GEMMs" if x.shape[0] * up.macs <= vbp._GEMM_MAC_LIMIT else "box sums"
+        h, w = inter[j].shape[-2:]
+        fns[
+            f"up_{j}: {h}x{w} -> {full.shape[-2] if j == 0 else inter[j - 1].shape[-2]}x"
+            f"{full.shape[-1] if j == 0 else inter[j - 1].shape[-1]} ({kind})"
+        ] = lambda up=up, m=inter[j]: up(m)
+    fns["pointwise products (all levels)"] = lambda: [
+        a * r for a, r in zip(averaged, raw, strict=False)
+    ]
+    fns["min-max normalisation"] = lambda: vbp._normalize_np(full)
+    fns["plan check + tensors for the result"] = lambda: (
+        vbp.model_plan(model, plan),
+        [torch.from_numpy(a) for a in averaged + inter[:-1] + [full]],
+    )
+    fns["forward + VisualBackProp (attribute)"] = lambda method=VisualBackProp(model): (
+        method.attribute(x)
+    )
+    return {k: v * 1e3 for k, v in measure_interleaved(fns, repeats).items()}
+
+
+def print_profile(model: nn.Module, x: torch.Tensor, repeats: int) -> None:
+    prof = stage_profile(model, x, repeats)
+    fwd = prof["forward alone"]
+    print("| stage, batch 1 | us | share of the forward pass |\n|---|---:|---:|")
+    for name, us in prof.items():
+        print(f"| {name} | {us:.1f} | {us / fwd:.3f} |")
+    print()
+
+
+def vbp_ratios(models: dict[str, tuple[nn.Module, tuple[int, int]]], batches, repeats) -> None:
+    """Forward alone against forward + VisualBackProp per model and batch, interleaved, with the
+    masks' max abs difference to the frozen reference."""
+    print(
+        "| model | batch | forward ms | forward + VBP ms | x forward | max abs mask diff to frozen |"
+    )
+    print("|---|---:|---:|---:|---:|---:|")
+    for name, (model, size) in models.items():
+        method = VisualBackProp(model)
+        for b in batches:
+            torch.manual_seed(b)
+            x = torch.rand(b, 3, *size) * 255
+
+            def forward(x=x, model=model):
+                with torch.no_grad():
+                    return model(x)
+
+            reps = repeats if b <= 8 else max(10, repeats // 3)
+            fns = {"f": forward, "v": lambda x=x, method=method: method.attribute(x)}
+            t = measure_interleaved(fns, reps)
+            diff = (method.attribute(x).mask - frozen_vbp(model, x)[0]).abs().max().item()
+            print(
+                f"| {name} | {b} | {t['f']:.2f} | {t['v']:.2f} | {t['v'] / t['f']:.3f} | {diff:.1e} |"
+            )
+    print()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=30)
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 64])
+    parser.add_argument("--vbp-only", action="store_true", help="skip the table of every method")
+    parser.add_argument("--threads", type=int, help="torch's intra-op threads (default: torch's)")
+    parser.add_argument(
+        "--clock",
+        choices=["wall", "cpu"],
+        default="wall",
+        help="cpu: time this thread's CPU time, which other processes' load barely moves (with --threads 1)",
+    )
     args = parser.parse_args()
+    global CLOCK
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.clock == "cpu":
+        CLOCK = time.thread_time
     torch.manual_seed(0)
     model = PilotNet().eval()
+    chain, chain_size, chain_name = imported_chain()
+    load = " ".join(f"{v:.2f}" for v in os.getloadavg())
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.clock} clock, median of interleaved calls ({args.repeats} at batch <= 8, a third as many above); load average (1, 5, 15 min) {load} at the start\n"
+    )
+    print_profile(model, torch.rand(1, 3, 66, 200) * 255, args.repeats * 3)
+    vbp_ratios(
+        {"PilotNet": (model, (66, 200)), chain_name: (chain, chain_size)},
+        args.batches,
+        args.repeats,
+    )
+    if not args.vbp_only:
+        method_table(model, args.batches, args.repeats)
+    load = " ".join(f"{v:.2f}" for v in os.getloadavg())
+    print(f"load average (1, 5, 15 min) {load} at the end")
+
+
+def method_table(model: nn.Module, batches: list[int], repeats: int) -> None:
+    """Every registered method against the forward pass, per batch size, one table."""
     results: dict[str, dict[int, float]] = {}
-    for b in args.batches:
+    for b in batches:
         x = torch.rand(b, 3, 66, 200) * 255
-        reps = args.repeats if b <= 8 else max(5, args.repeats // 3)
+        reps = repeats if b <= 8 else max(5, repeats // 3)
         fns = {name: (lambda fn=fn, x=x: fn(x)) for name, fn in methods(model).items()}
         for name, ms in measure_interleaved(fns, reps).items():
             results.setdefault(name, {})[b] = ms
-    print(
-        f"torch {torch.__version__}, {torch.get_num_threads()} threads, median of interleaved calls ({args.repeats} at batch <= 8, a third as many above)\n"
-    )
-    header = "| method | " + " | ".join(f"batch {b} ms | x forward" for b in args.batches) + " |"
+    header = "| method | " + " | ".join(f"batch {b} ms | x forward" for b in batches) + " |"
     print(header)
-    print("|---|" + "---:|---:|" * len(args.batches))
+    print("|---|" + "---:|---:|" * len(batches))
     fwd = results["forward alone"]
     for name, per_batch in results.items():
-        cells = " | ".join(
-            f"{per_batch[b]:.2f} | {per_batch[b] / fwd[b]:.2f}" for b in args.batches
-        )
+        cells = " | ".join(f"{per_batch[b]:.2f} | {per_batch[b] / fwd[b]:.2f}" for b in batches)
         print(f"| {name} | {cells} |")
-    vbp, grad = REGISTRY["visualbackprop"].label, REGISTRY["gradient"].label
-    for b in args.batches:
-        ratio = results[vbp][b] / results[grad][b]
-        print(f"\nbatch {b}: {vbp} costs {ratio:.2f}x an input-gradient map", end="")
+    vbp_label, grad = REGISTRY["visualbackprop"].label, REGISTRY["gradient"].label
+    for b in batches:
+        ratio = results[vbp_label][b] / results[grad][b]
+        print(f"\nbatch {b}: {vbp_label} costs {ratio:.2f}x an input-gradient map", end="")
     print()
 
 

@@ -208,7 +208,7 @@ class _Axis:
     r < s), those are i = m - t for t < terms[r] = ceil((k - r) / s): phase r of the output is a
     running sum of terms[r] neighbouring inputs, a box sum. The input gets `lead` zeros in front
     (so that input m - t exists for every slot) and is cut or padded to `slots` values after them;
-    windows[j - 1] is where the j-th term of every slot's sum lies in that padded input.
+    windows[j - 1] is where the j-th neighbour of every slot lies in that padded input.
     """
 
     n_in: int
@@ -219,6 +219,7 @@ class _Axis:
     terms: tuple[int, ...]
     lead: int
     windows: tuple[slice, ...]
+    by_length: tuple[tuple[int, ...], ...]  # [j - 1]: the phases that sum j neighbours
 
     @classmethod
     def of(cls, n_in: int, n_out: int, k: int, s: int, p: int) -> _Axis:
@@ -226,7 +227,34 @@ class _Axis:
         terms = tuple(max(0, -(-(k - r) // s)) for r in range(s))
         lead = max(terms) - 1
         windows = tuple(slice(lead - j, lead - j + slots) for j in range(max(terms)))
-        return cls(n_in, n_out, s, p, slots, terms, lead, windows)
+        by_length = tuple(
+            tuple(r for r, t in enumerate(terms) if t == j) for j in range(1, max(terms) + 1)
+        )
+        return cls(n_in, n_out, s, p, slots, terms, lead, windows, by_length)
+
+
+def _running_sums(a: np.ndarray, ax: _Axis, axis: int, phases: np.ndarray) -> None:
+    """Box sums along `axis` (-1 or -2) of the front-padded `a` into `phases` (..., slots, s)
+    (axis -1) or (..., slots, s, n) (axis -2): phase r gets the sum of terms[r] neighbours.
+
+    P_1 = a's window 0 and P_j = P_(j-1) + a's window j - 1: each sum is one addition more than
+    the last, written straight into the first phase that needs it and copied into the others.
+    """
+
+    def part(view: np.ndarray, index) -> np.ndarray:
+        return view[..., index] if axis == -1 else view[..., index, :]
+
+    def phase(r: int) -> np.ndarray:
+        return phases[..., r] if axis == -1 else phases[..., r, :]
+
+    cur = part(a, ax.windows[0])
+    for j, targets in enumerate(ax.by_length):
+        if j:
+            first = phase(targets[0]) if targets else None
+            cur = np.add(cur, part(a, ax.windows[j]), out=first)
+            targets = targets[1:]
+        for r in targets:
+            np.copyto(phase(r), cur)
 
 
 @dataclass(frozen=True)
@@ -238,8 +266,6 @@ class _UpStep:
     a_h: np.ndarray  # (H, h) 0/1
     a_wt: np.ndarray  # (w, W) 0/1
     macs: int  # multiply-adds of the two GEMMs per image, columns first
-    # For each column sum length nc: for each row sum length j, the (row, column) phases it fills.
-    phases: tuple[tuple[int, tuple[tuple[tuple[int, int], ...], ...]], ...]
 
     @classmethod
     def build(cls, level: _Level, size_in: tuple[int, int], size: tuple[int, int], dtype):
@@ -249,24 +275,8 @@ class _UpStep:
         cpu = torch.device("cpu")
         a_h, a_wt = _deconv_matrices(level, size_in, size, cpu, torch.float64)
         (h, w), (hh, ww) = size_in, size
-        phases = tuple(
-            (
-                nc,
-                tuple(
-                    tuple(
-                        (r, c)
-                        for c, tc in enumerate(cols.terms)
-                        if tc == nc
-                        for r, tr in enumerate(rows.terms)
-                        if tr == j
-                    )
-                    for j in range(1, max(rows.terms) + 1)
-                ),
-            )
-            for nc in sorted(set(cols.terms) - {0})
-        )
         a_h, a_wt = a_h.numpy().astype(dtype), a_wt.numpy().astype(dtype)
-        return cls(rows, cols, a_h, a_wt, h * w * ww + hh * h * ww, phases)
+        return cls(rows, cols, a_h, a_wt, h * w * ww + hh * h * ww)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """(B, 1, h, w) -> (B, 1, H, W)."""
@@ -275,37 +285,34 @@ class _UpStep:
         return self.box(x)
 
     def box(self, x: np.ndarray) -> np.ndarray:
-        """The same up step as running column sums, then running row sums written into the
-        output's phases: a handful of additions per output value, none wasted on zeros."""
+        """The same up step as running column sums, then running row sums: a handful of
+        additions per output value, none spent on the zeros of a 0/1 matrix."""
         rows, cols, b = self.rows, self.cols, x.shape[0]
-        xp = np.zeros((b, 1, rows.lead + rows.slots, cols.lead + cols.slots), x.dtype)
+        padded_rows = rows.lead + rows.slots
+        xp = np.zeros((b, 1, padded_rows, cols.lead + cols.slots), x.dtype)
         hr, hc = min(rows.n_in, rows.slots), min(cols.n_in, cols.slots)
         xp[..., rows.lead : rows.lead + hr, cols.lead : cols.lead + hc] = x[..., :hr, :hc]
-        col_sums, cur = {}, xp[..., cols.windows[0]]
-        for j in range(1, len(cols.windows)):
-            col_sums[j] = cur
-            cur = cur + xp[..., cols.windows[j]]
-        col_sums[len(cols.windows)] = cur
-        # (B, 1, row slot, row phase, column slot, column phase); a phase no input reaches stays 0
-        empty = 0 in rows.terms or 0 in cols.terms
-        shape = (b, 1, rows.slots, rows.s, cols.slots, cols.s)
-        out = np.zeros(shape, x.dtype) if empty else np.empty(shape, x.dtype)
-        for nc, by_length in self.phases:
-            a = col_sums[nc]
-            cur = a[..., rows.windows[0], :]
-            for j, targets in enumerate(by_length):
-                dsts = [out[:, :, :, r, :, c] for r, c in targets]
-                if j:
-                    cur = np.add(cur, a[..., rows.windows[j], :], out=dsts.pop(0) if dsts else None)
-                for d in dsts:
-                    np.copyto(d, cur)
-        full = out.reshape(b, 1, rows.slots * rows.s, cols.slots * cols.s)
-        return full[..., rows.p : rows.p + rows.n_out, cols.p : cols.p + cols.n_out]
+        # Columns: (..., slot, phase), read as one row; a phase no input reaches stays 0.
+        new = np.zeros if 0 in cols.terms else np.empty
+        wide = new((b, 1, padded_rows, cols.slots, cols.s), x.dtype)
+        _running_sums(xp, cols, -1, wide)
+        wide = wide.reshape(b, 1, padded_rows, cols.slots * cols.s)
+        wide = wide[..., cols.p : cols.p + cols.n_out]
+        # Rows: (row slot, row phase, column), so every write runs along contiguous columns.
+        new = np.zeros if 0 in rows.terms else np.empty
+        out = new((b, 1, rows.slots, rows.s, cols.n_out), x.dtype)
+        _running_sums(wide, rows, -2, out)
+        out = out.reshape(b, 1, rows.slots * rows.s, cols.n_out)
+        return out[..., rows.p : rows.p + rows.n_out, :]
+
+
+# The smallest normal float of each dtype the NumPy path takes (np.finfo is slow to ask per call).
+_TINY = {np.dtype(t): t(np.finfo(t).tiny) for t in (np.float32, np.float64)}
 
 
 def _normalize_np(full: np.ndarray) -> np.ndarray:
     """`normalize_per_image` in NumPy: the same float steps (subtract min, divide by span)."""
-    tiny = full.dtype.type(np.finfo(full.dtype).tiny)
+    tiny = _TINY[full.dtype]
     if full.shape[0] == 1:  # scalars: no per-image arrays to build
         lo, hi = full.min(), full.max()
         span = hi - lo

@@ -4,12 +4,22 @@ from __future__ import annotations
 
 import threading
 
+import numpy as np
 import pytest
 import torch
 from torch import nn
 
 from pilotnet import PilotNet, visual_backprop
-from pilotnet.explain.visualbackprop import conv_relu_layers, upsample_ones
+from pilotnet.explain.visualbackprop import (
+    _Level,
+    _torch_vbp,
+    _UpStep,
+    conv_relu_layers,
+    feature_levels,
+    model_plan,
+    upsample_ones,
+)
+from pilotnet.model.chain import Affine, ChainNet
 
 PILOTNET_SIZES = [(31, 98), (14, 47), (5, 22), (3, 20), (1, 18)]
 
@@ -112,8 +122,6 @@ def test_upsampling_equals_a_ones_weight_conv_transpose(size, k, s, p):
     out_pad = (size[0] - natural[0], size[1] - natural[1])
     deconv = nn.ConvTranspose2d(1, 1, k, s, padding=p, output_padding=out_pad, bias=False)
     nn.init.ones_(deconv.weight)
-    from pilotnet.explain.visualbackprop import _Level
-
     expected = deconv(small).detach()
     got = upsample_ones(small, _Level((k, k), (s, s), (p, p)), size)
     assert expected.shape == src.shape
@@ -352,3 +360,172 @@ def test_threads_sharing_one_hooked_chain_get_their_own_maps():
         if isinstance(m, nn.Conv2d):
             nn.init.constant_(m.bias, 0.1)
     assert_threads_get_their_own_masks(model, [torch.rand(2, 3, 21, 25) for _ in range(4)], 20)
+
+
+# --- the CPU fast path against a plain reference -------------------------------------------------
+
+
+def plain_vbp(model: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """The paper's steps in float64 torch, written plainly: positive part of each tap averaged,
+    each up step a ones-weight conv_transpose2d cropped (or zero-padded) onto the level below,
+    pointwise products, one min-max per image."""
+    levels = feature_levels(model)
+    taps: list[torch.Tensor] = []
+    hooks = [lv.tap.register_forward_hook(lambda m, i, o: taps.append(o.double())) for lv in levels]
+    try:
+        with torch.no_grad():
+            model(x)
+    finally:
+        for h in hooks:
+            h.remove()
+    averaged = [t.clamp(min=0).mean(1, keepdim=True) for t in taps]
+    below = [tuple(x.shape[-2:])] + [tuple(a.shape[-2:]) for a in averaged[:-1]]
+
+    def up(m: torch.Tensor, j: int) -> torch.Tensor:
+        lv = levels[j].level
+        ones = torch.ones(1, 1, *lv.kernel, dtype=torch.float64)
+        full = nn.functional.conv_transpose2d(m, ones, stride=lv.stride)
+        (ph, pw), (h, w) = lv.padding, below[j]
+        full = nn.functional.pad(
+            full, (0, max(0, pw + w - full.shape[-1]), 0, max(0, ph + h - full.shape[-2]))
+        )
+        return full[..., ph : ph + h, pw : pw + w]
+
+    inter = averaged[-1]
+    for i in range(len(averaged) - 2, -1, -1):
+        inter = averaged[i] * up(inter, i + 1)
+    full = up(inter, 0)
+    lo = full.amin(dim=(1, 2, 3), keepdim=True)
+    hi = full.amax(dim=(1, 2, 3), keepdim=True)
+    return (full - lo) / (hi - lo)
+
+
+def batchnorm_leaky_pooling_chain() -> ChainNet:
+    """A ChainNet at PilotNet's input size: conv + BatchNorm + LeakyReLU, max-pool, padded conv
+    + BatchNorm + ReLU, average pool, strided conv + LeakyReLU, 3x3 conv + ReLU."""
+    torch.manual_seed(11)
+    features = nn.Sequential(
+        nn.Conv2d(3, 12, 5, 2),
+        nn.BatchNorm2d(12),
+        nn.LeakyReLU(0.1),
+        nn.MaxPool2d(2),
+        nn.ZeroPad2d((1, 1, 1, 1)),
+        nn.Conv2d(12, 16, 3, 1),
+        nn.BatchNorm2d(16),
+        nn.ReLU(),
+        nn.AvgPool2d(3, 2),
+        nn.Conv2d(16, 16, 3, 2, padding=1),
+        nn.LeakyReLU(0.2),
+        nn.Conv2d(16, 8, 3, 1),
+        nn.ReLU(),
+    )
+    for m in features:
+        if isinstance(m, nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.2, 0.2)
+            m.running_var.uniform_(0.5, 2.0)
+            m.bias.data.fill_(0.1)
+    head = nn.Sequential(nn.Flatten(), nn.LazyLinear(1))
+    model = ChainNet(Affine(1 / 127.5, -1.0), features, head)
+    model(torch.zeros(1, 3, 66, 200))  # materialise the lazy layer
+    return model.eval()
+
+
+@pytest.mark.parametrize("batch", [1, 5])
+def test_the_fast_path_equals_a_plain_reference_on_pilotnet(batch):
+    """On the CPU the chain runs in NumPy (GEMMs or box sums by size): within 1e-6 of float64."""
+    model = trained_looking_pilotnet(12)
+    x = torch.rand(batch, 3, 66, 200) * 255
+    fast = visual_backprop(model, x)
+    assert fast.mask.dtype == torch.float32 and fast.mask.shape == (batch, 1, 66, 200)
+    assert (fast.mask.double() - plain_vbp(model, x)).abs().max().item() <= 1e-6
+
+
+@pytest.mark.parametrize("batch", [1, 5])
+def test_the_fast_path_equals_a_plain_reference_on_a_batchnorm_leaky_pooling_chain(batch):
+    """A ChainNet with BatchNorm, LeakyReLU, both poolings and padding: within 1e-6 of float64."""
+    model = batchnorm_leaky_pooling_chain()
+    assert [lv.kind for lv in feature_levels(model)] == [
+        "conv",
+        "pool",
+        "conv",
+        "pool",
+        "conv",
+        "conv",
+    ]
+    x = torch.rand(batch, 3, 66, 200) * 255
+    fast = visual_backprop(model, x)
+    assert fast.mask.shape == (batch, 1, 66, 200)
+    assert (fast.mask.double() - plain_vbp(model, x)).abs().max().item() <= 1e-6
+
+
+@pytest.mark.parametrize(
+    "k, s, p",
+    [(5, 2, 0), (3, 1, 0), (3, 1, 1), (2, 2, 0), (3, 2, 1), (4, 3, 2), (2, 3, 0), (1, 1, 0)],
+)
+def test_box_sums_equal_the_ones_weight_deconvolution_for_any_kernel_stride_and_padding(k, s, p):
+    """The box-sum form of an up step (used where maps are large) is the GEMM form, including
+    strides wider than the kernel (phases no input reaches) and cropped or padded edges."""
+    torch.manual_seed(k * 100 + s * 10 + p)
+    for h, w in [(1, 1), (4, 7), (9, 5)]:
+        natural = ((h - 1) * s - 2 * p + k, (w - 1) * s - 2 * p + k)
+        for extra in (0, s - 1):
+            size = (natural[0] + extra, natural[1] + extra)
+            if min(size) < 1:
+                continue
+            level = _Level((k, k), (s, s), (p, p))
+            step = _UpStep.build(level, (h, w), size, np.float64)
+            x = torch.rand(3, 1, h, w, dtype=torch.float64)
+            expected = upsample_ones(x, level, size)
+            got = step.box(x.numpy())
+            assert got.shape == tuple(expected.shape)
+            np.testing.assert_allclose(got, expected.numpy(), rtol=1e-12, atol=1e-12)
+
+
+def test_a_chainnet_is_walked_directly_and_equals_the_hook_path():
+    """A plain ChainNet needs no forward hooks; a hook on its features forces them and runs."""
+    model = batchnorm_leaky_pooling_chain()
+    x = torch.rand(2, 3, 66, 200) * 255
+    assert model_plan(model).direct == "chain"
+    direct = visual_backprop(model, x)
+    calls: list[int] = []
+    handle = model.features.register_forward_hook(lambda _m, _i, _o: calls.append(1))
+    try:
+        hooked = visual_backprop(model, x)
+    finally:
+        handle.remove()
+    assert calls == [1], "a hook on the features Sequential must still run"
+    for a, b in zip(
+        direct.averaged + direct.intermediate, hooked.averaged + hooked.intermediate, strict=True
+    ):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    torch.testing.assert_close(direct.mask, hooked.mask, rtol=0, atol=0)
+    torch.testing.assert_close(direct.output, model(x).detach(), rtol=0, atol=0)
+
+
+def test_the_torch_path_for_other_dtypes_gives_the_same_masks():
+    """Devices and dtypes NumPy lacks take the same steps in torch: same mask within 1e-6."""
+    model = trained_looking_pilotnet(13)
+    x = torch.rand(2, 3, 66, 200) * 255
+    plan = model_plan(model)
+    with torch.no_grad():
+        in_torch = _torch_vbp(model, plan, x)
+    fast = visual_backprop(model, x)
+    assert (fast.mask - in_torch.mask).abs().max().item() <= 1e-6
+    for a, b in zip(fast.intermediate, in_torch.intermediate, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7)
+
+
+def test_a_hook_on_pilotnets_features_still_runs():
+    """PilotNet's direct map hand-over skips its features Sequential's own call, so a hook there
+    sends it through the hook path, where the hook runs; the masks are the same."""
+    model = trained_looking_pilotnet(14)
+    x = torch.rand(1, 3, 66, 200) * 255
+    direct = visual_backprop(model, x)
+    calls: list[int] = []
+    handle = model.features.register_forward_pre_hook(lambda _m, _i: calls.append(1))
+    try:
+        hooked = visual_backprop(model, x)
+    finally:
+        handle.remove()
+    assert calls == [1]
+    torch.testing.assert_close(direct.mask, hooked.mask, rtol=0, atol=0)
