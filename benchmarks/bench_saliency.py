@@ -7,7 +7,8 @@ forward pass measured in the same run travel better than milliseconds), with the
 2. forward + VisualBackProp against the forward pass for PilotNet and for an imported `ChainNet`
    (the Rally Estonia state_dict through `open_model`, else a stand-in of the same layers), with
    the masks' max abs difference to `frozen_vbp`, a frozen copy of the implementation before
-   issue 19 (torch GEMM chain, hooks or PilotNet's own map hand-over);
+   issue 19 (torch GEMM chain, hooks or PilotNet's own map hand-over), then the same ratio for
+   the code path before and with each change added in turn (what each change bought);
 3. every method of the registry (`pilotnet.explain.methods.REGISTRY`, by its label), each built
    once for the model and called per batch as the explorer does, and, for reference,
    VisualBackProp as a straightforward ConvTranspose2d chain (the usual port). `--vbp-only` skips it.
@@ -257,6 +258,59 @@ def vbp_ratios(models: dict[str, tuple[nn.Module, tuple[int, int]]], batches, re
             print(
                 f"| {name} | {b} | {t['f']:.2f} | {t['v']:.2f} | {t['v'] / t['f']:.3f} | {diff:.1e} |"
             )
+    print()
+
+
+def _gemm_only(fn: Callable[[], object]) -> Callable[[], object]:
+    """`fn` with every NumPy up step as two GEMMs (no box sums), for the table of changes."""
+
+    def run():
+        limit, vbp._GEMM_MAC_LIMIT = vbp._GEMM_MAC_LIMIT, 1 << 62
+        try:
+            return fn()
+        finally:
+            vbp._GEMM_MAC_LIMIT = limit
+
+    return run
+
+
+def _variants(model: nn.Module, x: torch.Tensor) -> dict[str, Callable[[], object]]:
+    """Forward alone, the code path before issue 19, then each change added in turn."""
+    plan = vbp.model_plan(model)
+    hooked = vbp.ModelPlan(model)
+    hooked.direct = None  # as before for a ChainNet: forward hooks on every tap
+
+    def forward():
+        with torch.no_grad():
+            return model(x)
+
+    def torch_path(p: vbp.ModelPlan):
+        with torch.no_grad():
+            return vbp._torch_vbp(model, p, x)
+
+    def now():
+        return vbp.visual_backprop_with_plan(model, plan, x)
+
+    fns: dict[str, Callable[[], object]] = {"forward alone": forward}
+    if plan.direct == "chain":
+        fns["before: torch GEMM chain, forward hooks"] = lambda: torch_path(hooked)
+        fns["+ ChainNet walked directly, no hooks"] = lambda: torch_path(plan)
+    else:
+        fns["before: torch GEMM chain"] = lambda: torch_path(plan)
+    fns["+ means as the maps go by, chain in NumPy (GEMMs)"] = _gemm_only(now)
+    fns["+ box sums where the maps are large (now)"] = now
+    return fns
+
+
+def changes(models: dict[str, tuple[nn.Module, tuple[int, int]]], batches, repeats) -> None:
+    """What each change bought: forward + VisualBackProp over forward, interleaved."""
+    print("| model | batch | variant | x forward |\n|---|---:|---|---:|")
+    for name, (model, size) in models.items():
+        for b in batches:
+            reps = repeats if b <= 8 else max(10, repeats // 3)
+            t = measure_interleaved(_variants(model, torch.rand(b, 3, *size) * 255), reps)
+            for variant, ms in list(t.items())[1:]:
+                print(f"| {name} | {b} | {variant} | {ms / t['forward alone']:.3f} |")
     print()
 
 
