@@ -340,11 +340,9 @@ def main() -> None:
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.clock} clock, median of interleaved calls ({args.repeats} at batch <= 8, a third as many above); load average (1, 5, 15 min) {load} at the start\n"
     )
     print_profile(model, torch.rand(1, 3, 66, 200) * 255, args.repeats * 3)
-    vbp_ratios(
-        {"PilotNet": (model, (66, 200)), chain_name: (chain, chain_size)},
-        args.batches,
-        args.repeats,
-    )
+    models = {"PilotNet": (model, (66, 200)), chain_name: (chain, chain_size)}
+    vbp_ratios(models, args.batches, args.repeats)
+    changes(models, args.batches, args.repeats)
     if not args.vbp_only:
         method_table(model, args.batches, args.repeats)
     load = " ".join(f"{v:.2f}" for v in os.getloadavg())

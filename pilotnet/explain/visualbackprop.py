@@ -504,6 +504,16 @@ def _check_count(plan: ModelPlan, averaged: list) -> None:
         )
 
 
+# Up to this batch the feature maps (under 2 MB per image for PilotNet) are kept and averaged
+# after the forward pass: NumPy calls between the layers slow the layers after them more than
+# the averaging costs (benchmarks/bench_saliency.py). Larger batches average each map as it goes.
+_SMALL_BATCH = 4
+
+
+def _same(x: torch.Tensor) -> torch.Tensor:
+    return x
+
+
 @torch.no_grad()
 def visual_backprop_with_plan(
     model: nn.Module, plan: ModelPlan, images: torch.Tensor
@@ -511,7 +521,11 @@ def visual_backprop_with_plan(
     """`visual_backprop` with the model's plan (`model_plan(model)`) given."""
     if images.device.type != "cpu" or images.dtype not in (torch.float32, torch.float64):
         return _torch_vbp(model, plan, images)
-    output, averaged = _averaged_maps(model, plan, images, plan.keep_np)
+    if images.shape[0] <= _SMALL_BATCH:
+        output, maps = _averaged_maps(model, plan, images, _same)
+        averaged = [plan.keep_np(m) for m in maps]
+    else:
+        output, averaged = _averaged_maps(model, plan, images, plan.keep_np)
     _check_count(plan, averaged)
     ups = plan.up_steps(averaged, images)
     n = len(averaged)
