@@ -196,9 +196,12 @@ def stage_profile(model: nn.Module, x: torch.Tensor, repeats: int) -> dict[str, 
         with torch.no_grad():
             model(x)
 
-    def forward_keeping_means():
+    def forward_keeping_means():  # as visual_backprop_with_plan takes them at this batch size
         with torch.no_grad():
-            vbp._averaged_maps(model, plan, x, plan.keep_np)
+            if x.shape[0] <= vbp._SMALL_BATCH:
+                _, maps = vbp._averaged_maps(model, plan, x, vbp._same)
+                return [plan.keep_np(m) for m in maps]
+            return vbp._averaged_maps(model, plan, x, plan.keep_np)
 
     fns: dict[str, Callable[[], object]] = {
         "forward alone": forward,
@@ -297,8 +300,8 @@ def _variants(model: nn.Module, x: torch.Tensor) -> dict[str, Callable[[], objec
         fns["+ ChainNet walked directly, no hooks"] = lambda: torch_path(plan)
     else:
         fns["before: torch GEMM chain"] = lambda: torch_path(plan)
-    fns["+ means as the maps go by, chain in NumPy (GEMMs)"] = _gemm_only(now)
-    fns["+ box sums where the maps are large (now)"] = now
+    fns["+ channel means and chain in NumPy (GEMMs only)"] = _gemm_only(now)
+    fns["+ box sums where the maps are large, means after the pass up to batch 4 (now)"] = now
     return fns
 
 

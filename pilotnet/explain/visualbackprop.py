@@ -8,16 +8,16 @@ an intermediate mask. Repeated down to the input, the last mask is min-max norma
 A deconvolution with all-ones weights and a single channel is separable: along each axis, output
 position o receives input i when i*s - p <= o < i*s - p + k. Two exact ways to apply it, both
 checked against a brute-force scatter loop: `up(X) = A_h @ X @ A_w^T` with two small 0/1 matrices
-(two GEMMs, cheapest in calls where the maps are small), and k strided adds per axis (the scatter
-itself, vectorised: a few dozen additions per output value where the GEMMs do hundreds of
-multiply-adds, cheapest where the maps are large). Each level takes the cheaper one for its size.
+(two GEMMs, fewest calls, cheapest where the maps are small), and running box sums along each
+axis written into the output's phases (a few additions per output value where the GEMMs do dozens
+of multiply-adds, cheapest where the maps are large). Each level takes the cheaper for its size.
 
 The masks are computed once per forward pass: at batch 1 the arithmetic is negligible and the cost
 is the number of array operations, so on the CPU the chain runs in NumPy on the channel means (an
-operation there costs a fraction of a torch call) and the feature maps are averaged as the forward
-pass produces them, never kept. PilotNet hands its maps over without forward hooks; so does a
-`ChainNet` (an imported model) whose feature chain is a plain Sequential; any other model goes
-through hooks (`pilotnet.explain.hooks`). Other devices and dtypes take the same steps in torch.
+operation there costs a fraction of a torch call). Small batches keep the feature maps and average
+them after the forward pass; larger ones average each map as the pass produces it, never keeping
+the full stacks. PilotNet hands its maps over without forward hooks; so does a `ChainNet` (an
+imported model) whose feature chain is a plain Sequential; any other model goes through hooks (`pilotnet.explain.hooks`). Other devices and dtypes take the same steps in torch.
 `benchmarks/bench_saliency.py` measures the result against the forward pass.
 """
 
