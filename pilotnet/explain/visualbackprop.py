@@ -17,7 +17,8 @@ is the number of array operations, so on the CPU the chain runs in NumPy on the 
 operation there costs a fraction of a torch call). Small batches keep the feature maps and average
 them after the forward pass; larger ones average each map as the pass produces it, never keeping
 the full stacks. PilotNet hands its maps over without forward hooks; so does a `ChainNet` (an
-imported model) whose feature chain is a plain Sequential; any other model goes through hooks (`pilotnet.explain.hooks`). Other devices and dtypes take the same steps in torch.
+imported model) whose feature chain is a plain Sequential; any other model goes through hooks
+(`pilotnet.explain.hooks`). Other devices and dtypes take the same steps in torch.
 `benchmarks/bench_saliency.py` measures the result against the forward pass.
 """
 
