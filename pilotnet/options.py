@@ -60,6 +60,7 @@ def px_of_roi(fraction: float, roi_width_px: int) -> int:
     """A size given as a fraction of the ROI's width, in whole frame pixels (at least 1)."""
     return max(1, int(round(fraction * roi_width_px)))
 
+
 C = TypeVar("C", bound=str)
 
 

@@ -12,9 +12,11 @@ import argparse
 import math
 import os
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from pathlib import Path
 
 from pilotnet.errors import PilotNetError
+from pilotnet.options import px_of_roi
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -89,6 +91,67 @@ def fraction(text: str) -> float:
     if not 0.0 < value < 1.0:
         raise argparse.ArgumentTypeError(f"{text} is out of range: expected a share in (0, 1)")
     return value
+
+
+@dataclass(frozen=True)
+class RoiSize:
+    """A size from the command line: frame pixels (`30`) or a percentage of the ROI's width (`15%`)."""
+
+    value: float  # pixels, or percent of the ROI width
+    percent: bool
+
+    def px(self, roi_width_px: int) -> int:
+        """The size in frame pixels for a ROI `roi_width_px` frame pixels wide (0 stays 0)."""
+        if not self.percent:
+            return int(self.value)
+        return 0 if self.value == 0 else px_of_roi(self.value / 100.0, roi_width_px)
+
+    def __str__(self) -> str:
+        return f"{self.value:g}%" if self.percent else f"{int(self.value)} px"
+
+
+def roi_size(max_px: int, max_percent: float) -> Callable[[str], RoiSize]:
+    """An argparse type: whole frame pixels in [0, max_px], or 'P%' of the ROI width, P in
+    [0, max_percent]."""
+
+    def parse(text: str) -> RoiSize:
+        body = text.strip()
+        if body.endswith("%"):
+            value = _number(body[:-1].strip(), float)
+            if not 0.0 <= value <= max_percent:
+                raise argparse.ArgumentTypeError(
+                    f"{text} is out of range: expected a percentage of the ROI width in "
+                    f"[0, {max_percent:g}]%"
+                )
+            return RoiSize(float(value), True)
+        try:
+            px = _number(body, int)
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is neither whole frame pixels (30) nor a percentage of the ROI width "
+                "(15%)"
+            ) from None
+        if not 0 <= px <= max_px:
+            raise argparse.ArgumentTypeError(
+                f"{text} is out of range: expected frame pixels in [0, {max_px}] or a percentage "
+                "of the ROI width such as 15%"
+            )
+        return RoiSize(float(px), False)
+
+    parse.__name__ = "size"  # argparse names the type by it
+    return parse
+
+
+def check_roi_size(size: RoiSize, roi_width_px: int, max_px: int, option: str) -> int:
+    """`size` in frame pixels for this ROI; PilotNetError where a percentage comes to more than
+    `max_px` (the bound that keeps the work finite)."""
+    px = size.px(roi_width_px)
+    if px > max_px:
+        raise PilotNetError(
+            f"{option} {size}: {px} frame pixels of a {roi_width_px}-pixel-wide ROI, more than "
+            f"the {max_px} allowed"
+        )
+    return px
 
 
 def figure_formats(text: str) -> list[str]:

@@ -1,4 +1,4 @@
-"""`pilotnet evaluate`: open-loop error on logs, closed-loop autonomy, shift test, saliency vs labels."""
+"""`pilotnet evaluate`: open-loop error, closed-loop autonomy, shift test, saliency vs labels, trust."""
 
 from __future__ import annotations
 
@@ -7,8 +7,13 @@ import sys
 from pathlib import Path
 
 from pilotnet.atomic import write_atomically
+from pilotnet.commands.args import check_output_folder, int_range
 from pilotnet.errors import PilotNetError
 from pilotnet.options import METHODS, Method, check_choice
+
+MAX_TRUST_FRAMES = 10_000  # each costs a shift test, deletion curves and a randomisation per method
+MAX_DELETION_STEPS = 1000  # images per deletion curve: one batch of the model each
+MAX_SHUFFLED_STEPS = 100_000
 
 
 def register(subparsers) -> None:
@@ -38,12 +43,85 @@ def register(subparsers) -> None:
         default=",".join(METHODS),
         help=f"saliency methods, comma-separated, of {', '.join(METHODS)} (default: all)",
     )
+    _add_trust_options(p)
     p.add_argument("--every", type=int, default=1, help="open loop on every n-th frame")
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
     p.add_argument("--markdown", type=Path, default=None, help="write the results tables")
     p.add_argument("--overwrite", action="store_true", help="replace existing output files")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
+
+
+def _add_trust_options(p: argparse.ArgumentParser) -> None:
+    """The trust checks' options, and the shift test's sizes (frame pixels or % of the ROI)."""
+    from pilotnet.commands.saliency import add_shift_size_options
+
+    p.add_argument(
+        "--trust-frames",
+        type=int_range(0, MAX_TRUST_FRAMES),
+        default=0,
+        help="frames for the trust checks of every method (0: none): the shift test's response "
+        "score and fit quality, deletion and insertion areas against random order, cascading "
+        "parameter randomisation, data randomisation and temporal stability, as medians with "
+        "their 10th and 90th percentiles",
+    )
+    p.add_argument(
+        "--deletion-steps",
+        type=int_range(2, MAX_DELETION_STEPS),
+        default=40,
+        help="steps of the deletion and insertion curves (default 40)",
+    )
+    p.add_argument(
+        "--shuffled-steps",
+        type=int_range(0, MAX_SHUFFLED_STEPS),
+        default=300,
+        help="training steps of the shuffled-label model for the data-randomisation check, "
+        "trained on the given recordings and cached (default 300; 0: skip the check)",
+    )
+    p.add_argument(
+        "--cache",
+        type=Path,
+        default=Path("runs/cache"),
+        help="folder for the shuffled-label models, keyed by their logs and settings "
+        "(default runs/cache)",
+    )
+    add_shift_size_options(p)
+
+
+def trust_settings(args: argparse.Namespace):
+    """The trust checks' settings from the options: sizes per ROI width, checked on use."""
+    from pilotnet.commands.args import check_roi_size
+    from pilotnet.commands.saliency import MAX_DILATION_PX, shift_sizes
+    from pilotnet.training.evaluate import TrustSettings
+
+    st = TrustSettings(steps=args.deletion_steps)
+    if args.dilation is not None:
+        st.dilation = lambda w: check_roi_size(args.dilation, w, MAX_DILATION_PX, "--dilation")
+    if args.max_shift is not None or args.step is not None:
+        st.shifts = lambda w: shift_sizes(args.max_shift, args.step, None, w)[0]
+    return st
+
+
+def _trust(args: argparse.Namespace, model, recs, paths, methods) -> dict:
+    """The trust checks on --trust-frames frames of the recordings, with the shuffled model."""
+    from pilotnet.training import evaluate as ev
+
+    shuffled, note = None, {}
+    if args.shuffled_steps:
+        check_output_folder(args.cache, "--cache")
+        shuffled, path, cached = ev.shuffled_label_model(
+            paths,
+            args.cache,
+            getattr(model, "roi", None),
+            ev.ShuffledSettings(steps=args.shuffled_steps),
+            progress=not args.quiet,
+        )
+        note = {"path": str(path), "cached": cached, "steps": args.shuffled_steps}
+        print(f"shuffled-label model: {path} ({'cached' if cached else 'trained now'})")
+    samples = ev.trust_samples(recs, args.trust_frames, model)
+    trust = ev.trust_checks(model, samples, methods, trust_settings(args), shuffled)
+    trust["shuffled_model"] = note
+    return trust
 
 
 def write_text(path: Path, text: str, overwrite: bool) -> None:
@@ -80,7 +158,8 @@ def run(args: argparse.Namespace) -> int:
     if args.recordings:
         from pilotnet.logs.reader import open_recording
 
-        recs = [open_recording(p) for p in find_recordings(args.recordings)]
+        paths = find_recordings(args.recordings)
+        recs = [open_recording(p) for p in paths]
         try:
             results["open_loop"] = ev.open_loop(model, recs, every=args.every).to_dict()
             if args.shift_frames or args.saliency_frames:
@@ -88,8 +167,11 @@ def run(args: argparse.Namespace) -> int:
                     recs, max(args.shift_frames, args.saliency_frames)
                 )
                 if args.shift_frames:
+                    sizes = trust_settings(args)
                     results["shift"] = [
-                        ev.shift_summary(model, frames[: args.shift_frames], method=m).to_dict()
+                        ev.shift_summary(
+                            model, frames[: args.shift_frames], method=m, sizes=sizes
+                        ).to_dict()
                         for m in methods
                     ]
                 have = [(f, lab) for f, lab in zip(frames, labels, strict=True) if lab is not None]
@@ -99,6 +181,8 @@ def run(args: argparse.Namespace) -> int:
                     fs, ls = zip(*have[: args.saliency_frames], strict=True)
                     scores = ev.saliency_vs_labels(model, fs, ls, CLASS_NAMES, methods=methods)
                     results["saliency"] = {m: s.to_dict() for m, s in scores.items()}
+            if args.trust_frames:
+                results["trust"] = _trust(args, model, recs, paths, methods)
         finally:
             for r in recs:
                 r.close()
@@ -115,6 +199,8 @@ def run(args: argparse.Namespace) -> int:
         ).to_dict()
 
     md = ev.results_markdown(results)
+    if "trust" in results:
+        md += "\n" + ev.trust_markdown(results["trust"])
     print(md)
     if args.json:
         write_text(args.json, ev.to_json(results) + "\n", args.overwrite)

@@ -9,21 +9,25 @@ import cv2
 import numpy as np
 
 from pilotnet.commands.args import (
+    RoiSize,
     check_output_folder,
+    check_roi_size,
     figure_formats,
     fraction,
     int_range,
+    roi_size,
 )
 from pilotnet.errors import PilotNetError
 from pilotnet.options import (
     AXES,
     DEFAULT_AXIS,
     DEFAULT_CLASS1_SHARE,
-    DEFAULT_DILATION_PX,
     DEFAULT_FILL,
     DEFAULT_METHOD,
+    DILATION_FRACTION,
     FILLS,
     METHODS,
+    SHIFT_FRACTION,
     UNTRAINED,
     UNTRAINED_SEED,
 )
@@ -32,6 +36,60 @@ from pilotnet.options import (
 # and the dilation's kernel grows with its square.
 MAX_SHIFT_PX = 400
 MAX_DILATION_PX = 200
+MAX_PERCENT = 100.0  # of the ROI width
+SHIFT_COUNT = 21  # shifts of the default range: -max .. +max
+
+
+def add_shift_size_options(p: argparse.ArgumentParser) -> None:
+    """--max-shift, --step and --dilation, in frame pixels or as a percentage of the ROI width."""
+    p.add_argument(
+        "--max-shift",
+        type=roi_size(MAX_SHIFT_PX, MAX_PERCENT),
+        default=None,
+        metavar="PX|P%",
+        help=f"largest shift: frame pixels (at most {MAX_SHIFT_PX}) or a percentage of the ROI "
+        f"width such as 20%% (default {SHIFT_FRACTION * 100:.0f}%%: 40 px of a 200-pixel-wide ROI, 128 of a 640-wide)",
+    )
+    p.add_argument(
+        "--step",
+        type=int_range(1, MAX_SHIFT_PX),
+        default=None,
+        help=f"shift step in frame pixels (default: {SHIFT_COUNT} shifts from -max to +max)",
+    )
+    p.add_argument(
+        "--dilation",
+        type=roi_size(MAX_DILATION_PX, MAX_PERCENT),
+        default=None,
+        metavar="PX|P%",
+        help=f"Class 1 dilation: frame pixels (at most {MAX_DILATION_PX}) or a percentage of the "
+        f"ROI width such as 15%% (default {DILATION_FRACTION * 100:.0f}%%: the paper's 30 px of PilotNet's "
+        "200-pixel-wide input, 96 px of a 640-wide ROI)",
+    )
+
+
+def shift_sizes(
+    max_shift: RoiSize | None, step: int | None, dilation: RoiSize | None, roi_width_px: int
+) -> tuple[list[int], int]:
+    """The shifts and the dilation in frame pixels for a ROI this wide, from the options above."""
+    from pilotnet.explain.shift import default_dilation_px, symmetric_shifts
+    from pilotnet.options import px_of_roi
+
+    top = (
+        px_of_roi(SHIFT_FRACTION, roi_width_px)
+        if max_shift is None
+        else check_roi_size(max_shift, roi_width_px, MAX_SHIFT_PX, "--max-shift")
+    )
+    shifts = (
+        [int(d) for d in symmetric_shifts(top, SHIFT_COUNT)]
+        if step is None
+        else list(range(-top, top + 1, step))
+    )
+    px = (
+        default_dilation_px(roi_width_px)
+        if dilation is None
+        else check_roi_size(dilation, roi_width_px, MAX_DILATION_PX, "--dilation")
+    )
+    return shifts, px
 
 
 def roi_argument(roi, width: int, height: int) -> str:
@@ -79,24 +137,7 @@ def register(subparsers) -> None:
         "--fill", choices=FILLS, default=DEFAULT_FILL, help="what fills uncovered pixels"
     )
     p.add_argument("--axis", choices=AXES, default=DEFAULT_AXIS, help="shift direction")
-    p.add_argument(
-        "--max-shift",
-        type=int_range(0, MAX_SHIFT_PX),
-        default=40,
-        help=f"largest shift in frame pixels, at most {MAX_SHIFT_PX} (default 40)",
-    )
-    p.add_argument(
-        "--step",
-        type=int_range(1, MAX_SHIFT_PX),
-        default=4,
-        help="shift step in frame pixels (default 4)",
-    )
-    p.add_argument(
-        "--dilation",
-        type=int_range(0, MAX_DILATION_PX),
-        default=DEFAULT_DILATION_PX,
-        help=f"Class 1 dilation in frame pixels, at most {MAX_DILATION_PX}",
-    )
+    add_shift_size_options(p)
     p.add_argument(
         "--class1-share",
         type=fraction,
@@ -143,7 +184,12 @@ def run(args: argparse.Namespace) -> int:
     formats = figure_formats(args.format) if isinstance(args.format, str) else args.format
     out = args.out if args.out is not None else Path(f"saliency-{args.image.stem}")
     check_output_folder(out)
-    shifts = range(-args.max_shift, args.max_shift + 1, args.step)
+    from pilotnet.explain.shift import resolve_roi, roi_width_px
+
+    roi = resolve_roi(model, roi)
+    shifts, dilation_px = shift_sizes(
+        args.max_shift, args.step, args.dilation, roi_width_px(roi, w, h)
+    )
     report = report_figures(
         model,
         frame,
@@ -152,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
         method=args.method,
         formats=formats,
         shifts=shifts,
-        dilation_px=args.dilation,
+        dilation_px=dilation_px,
         fill=args.fill,
         axis=args.axis,
         class1_share=args.class1_share,
@@ -167,7 +213,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"{args.image} ({w}x{h}), model: {name}, ROI {roi_argument(r.roi, w, h)}")
     print(f"steering output: {r.output:+.6g} 1/m")
     print(
-        f"shift test ({r.method}, {len(r.shifts)} shifts along {r.axis}, fill {r.fill}): "
+        f"shift test ({r.method}, {len(r.shifts)} shifts of up to {int(abs(r.shifts).max())} px "
+        f"along {r.axis}, dilation {r.dilation_px} px, fill {r.fill}): "
         f"Class 1 slope {f.class1_rel:.3f}x, Class 2 slope {f.class2_rel:.3f}x the whole image's"
     )
     if args.compare:
@@ -182,7 +229,7 @@ def run(args: argparse.Namespace) -> int:
                 r.roi,
                 others,
                 shifts=shifts,
-                dilation_px=args.dilation,
+                dilation_px=dilation_px,
                 fill=args.fill,
                 axis=args.axis,
                 class1_share=args.class1_share,

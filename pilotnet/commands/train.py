@@ -80,6 +80,13 @@ def register(subparsers) -> None:
         "sparser feature maps make VisualBackProp's masks follow what steers. The right weight "
         "depends on the data: too strong silences layers (a warning says so)",
     )
+    p.add_argument(
+        "--shuffle-labels",
+        action="store_true",
+        help="train on the frames with their steering labels permuted (seeded by --seed): the "
+        "model of the data-randomisation sanity check, which cannot learn to steer; never a "
+        "model to drive with",
+    )
     _add_data_options(p)
     p.set_defaults(func=run)
 
@@ -204,7 +211,10 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         mirror=args.mirror,
         activation_l1=args.activation_l1,
+        shuffle_labels=args.shuffle_labels,
     )
+    if args.shuffle_labels:
+        print("shuffled labels: this model learns no steering (data-randomisation check only)")
     out = args.out or Path("runs/train")
     check_output_folder(out)
     inputs = find_recordings(args.recordings) + (find_recordings(args.val) if args.val else [])

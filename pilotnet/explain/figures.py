@@ -28,8 +28,6 @@ from pilotnet.explain.deletion import DeletionCurves
 from pilotnet.explain.sanity import RandomisationResult
 from pilotnet.explain.shift import (
     DEFAULT_CLASS1_SHARE,
-    DEFAULT_DILATION_PX,
-    DEFAULT_SHIFTS,
     ShiftTestResult,
     resolve_roi,
     shift_test,
@@ -265,8 +263,8 @@ def report_figures(
     roi: Roi | None = None,
     method: Method = DEFAULT_METHOD,
     formats: str | Iterable[str] = FORMATS,
-    shifts: Iterable[int] = DEFAULT_SHIFTS,
-    dilation_px: int = DEFAULT_DILATION_PX,
+    shifts: Iterable[int] | None = None,  # None: the shift test's defaults for the ROI's width
+    dilation_px: int | None = None,
     fill: Fill = DEFAULT_FILL,
     axis: Axis = DEFAULT_AXIS,
     class1_share: float = DEFAULT_CLASS1_SHARE,

@@ -14,6 +14,12 @@ layers are randomised.
 
 Layers are re-initialised with their own `reset_parameters()` (PyTorch's default initialisation
 for that layer type) under a seeded generator, on a deep copy: the caller's model is not touched.
+
+*Data randomisation* (the paper's second test): the same architecture trained on the same frames
+with their labels shuffled (`pilotnet train --shuffle-labels`) has learned nothing about
+steering; a mask that explains the real model should differ from that model's mask of the same
+frame. `data_randomisation` gives, per method and frame, the rank correlation and SSIM between the
+two (high: the method shows the input, not what was learned).
 """
 
 from __future__ import annotations
@@ -119,29 +125,96 @@ def _kind(m: nn.Module) -> str:
 
 
 def _mask(model: nn.Module, x: torch.Tensor, method: str) -> np.ndarray:
-    return compute_saliency(model, x, method).mask[0, 0].detach().cpu().numpy()
+    """The masks of one batch `x`: (B, H, W)."""
+    return compute_saliency(model, x, method).mask[:, 0].detach().cpu().numpy()
+
+
+def masks_of(model: nn.Module, x: torch.Tensor, method: str, batch_size: int = 16) -> np.ndarray:
+    """(B, H, W) masks of the inputs `x` (B, C, H, W), in batches of `batch_size`."""
+    parts = []
+    for i in range(0, len(x), batch_size):
+        chunk = x[i : i + batch_size]
+        m = np.asarray(_mask(model, chunk, method))
+        parts.append(m.reshape(len(chunk), *m.shape[-2:]))
+    return np.concatenate(parts) if parts else np.zeros((0, *x.shape[-2:]))
+
+
+def cascading_randomisation_batch(
+    model: nn.Module, x: torch.Tensor, method: str, seed: int = 0
+) -> list[RandomisationResult]:
+    """`cascading_randomisation` of every input of `x` (B, C, H, W), one randomised copy for all:
+    each step's masks are computed in one batch."""
+    work = copy.deepcopy(model).eval()
+    original = masks_of(work, x, method)  # (B, H, W)
+    layers = parameter_layers(work)[::-1]
+    steps = []
+    for i, (_, module) in enumerate(layers):
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed + i)
+            module.reset_parameters()  # type: ignore[operator]
+        steps.append(masks_of(work, x, method))
+    # (L, B, H, W): the masks after each step
+    stack = np.stack(steps) if steps else np.zeros((0, *original.shape))
+    names, kinds = [n for n, _ in layers], [_kind(m) for _, m in layers]
+    return [
+        RandomisationResult(
+            method=method,
+            layers=names,
+            kinds=kinds,
+            original=original[b],
+            masks=stack[:, b],
+            rank_correlation=np.array([spearman(original[b], m) for m in stack[:, b]]),
+            ssim=np.array([ssim(original[b], m) for m in stack[:, b]]),
+        )
+        for b in range(len(original))
+    ]
 
 
 def cascading_randomisation(
     model: nn.Module, x: torch.Tensor, method: str, seed: int = 0
 ) -> RandomisationResult:
     """Masks of one input `x` (1, C, H, W) as `model`'s layers are randomised from the top down."""
-    work = copy.deepcopy(model).eval()
-    original = _mask(work, x, method)
-    layers = parameter_layers(work)[::-1]
-    masks = []
-    for i, (_, module) in enumerate(layers):
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed + i)
-            module.reset_parameters()  # type: ignore[operator]
-        masks.append(_mask(work, x, method))
-    stack = np.stack(masks) if masks else np.zeros((0, *original.shape))
-    return RandomisationResult(
-        method=method,
-        layers=[n for n, _ in layers],
-        kinds=[_kind(m) for _, m in layers],
-        original=original,
-        masks=stack,
-        rank_correlation=np.array([spearman(original, m) for m in stack]),
-        ssim=np.array([ssim(original, m) for m in stack]),
-    )
+    if x.ndim != 4 or x.shape[0] != 1:
+        raise ValueError(f"x must be one network input (1, C, H, W), not {tuple(x.shape)}")
+    return cascading_randomisation_batch(model, x, method, seed)[0]
+
+
+@dataclass(frozen=True)
+class DataRandomisationResult:
+    """One method's masks of the same frames under the real model and the shuffled-label model."""
+
+    method: str
+    rank_correlation: np.ndarray  # (B,) Spearman correlation of the two masks of each frame
+    ssim: np.ndarray  # (B,) SSIM of the two masks of each frame
+    original: np.ndarray  # (B, H, W) masks of the real model
+    shuffled: np.ndarray  # (B, H, W) masks of the model trained on shuffled labels
+
+    @property
+    def flagged(self) -> bool:
+        """The masks hardly differ (median correlation >= UNCHANGED): they do not show what the
+        model learned from its labels."""
+        r = self.rank_correlation[np.isfinite(self.rank_correlation)]
+        return bool(r.size and np.median(r) >= UNCHANGED)
+
+
+def data_randomisation(
+    model: nn.Module,
+    shuffled_model: nn.Module,
+    x: torch.Tensor,
+    methods: list[str],
+    batch_size: int = 16,
+) -> dict[str, DataRandomisationResult]:
+    """Per method, how alike the masks of `model` and of `shuffled_model` (the same architecture
+    trained on shuffled labels) are on the inputs `x` (B, C, H, W)."""
+    out = {}
+    for method in methods:
+        a = masks_of(model, x, method, batch_size)
+        b = masks_of(shuffled_model, x, method, batch_size)
+        out[method] = DataRandomisationResult(
+            method=method,
+            rank_correlation=np.array([spearman(p, q) for p, q in zip(a, b, strict=True)]),
+            ssim=np.array([ssim(p, q) for p, q in zip(a, b, strict=True)]),
+            original=a,
+            shuffled=b,
+        )
+    return out

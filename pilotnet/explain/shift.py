@@ -16,8 +16,14 @@ Steers a Car", Analysis section). Everything here works on the camera frame, in 
    scored on where its regions are, not on how big they are. Where values tie, the share is met
    as closely as the ties allow (a binary label mask: all of its salient pixels). Alternatives: `salient_share` (a share
    before dilation, the paper's order of operations) or a fixed `threshold` on the [0, 1] mask.
-3. Class 1: the salient pixels dilated by a disk of radius `dilation_px` frame pixels (paper: 30);
-   Class 2: every other pixel of the frame.
+3. Class 1: the salient pixels dilated by a disk of radius `dilation_px` frame pixels; Class 2:
+   every other pixel of the frame. The paper dilates by 30 pixels of the 200-pixel-wide image the
+   network sees, "to counteract the increasing span of the higher-level feature map layers", so
+   the default is that share of the ROI's width (`options.DILATION_FRACTION`, 0.15): 30 frame
+   pixels on a 200-pixel-wide ROI, 48 on a 320-wide one, 96 on a 640-wide one. Likewise the
+   default shifts run over +-`options.SHIFT_FRACTION` (0.2) of the ROI width in 21 steps
+   (`default_shifts`). A fixed count of frame pixels would mean a different test at every frame
+   size. Explicit pixel values are used as given.
 4. Translating a class by d pixels along x (or y) moves its pixels as a layer. Class 1 is the
    foreground: when it moves it is drawn over Class 2; when Class 2 moves, Class 1 stays on top,
    unchanged. So Class 2 pixels that the moved objects do not land on keep their exact values when
@@ -64,22 +70,29 @@ from pilotnet.options import (
     AXES,
     DEFAULT_AXIS,
     DEFAULT_CLASS1_SHARE,
-    DEFAULT_DILATION_PX,
     DEFAULT_FILL,
     DEFAULT_METHOD,
     DEFAULT_SIGN,
+    DILATION_FRACTION,
     FILLS,
     METHODS,
+    SHIFT_FRACTION,
     SIGNS,
     Axis,
     Fill,
     Method,
     Sign,
     check_choice,
+    px_of_roi,
+)
+from pilotnet.options import (
+    DEFAULT_DILATION_PX as DEFAULT_DILATION_PX,  # the paper's 30 px, for those who import it here
 )
 
 CURVES = ("class1", "class2", "whole")
+# The default shifts of a 200-pixel-wide ROI (PilotNet's input width); `default_shifts` scales them.
 DEFAULT_SHIFTS = range(-40, 41, 4)
+SHIFT_COUNT = len(DEFAULT_SHIFTS)
 INPAINT_RADIUS = 3  # Telea neighbourhood in pixels: enough for slivers a few pixels wide
 
 
@@ -131,6 +144,34 @@ def resolve_roi(model: nn.Module, roi: Roi | None) -> Roi:
     return getattr(model, "roi", None) or Roi()
 
 
+def roi_width_px(roi: Roi, frame_width: int, frame_height: int) -> int:
+    """The ROI's width in frame pixels: what the frame-relative sizes are fractions of."""
+    x0, _, x1, _ = roi.pixels(frame_width, frame_height)
+    return x1 - x0
+
+
+def default_dilation_px(roi_width: int) -> int:
+    """The default Class 1 dilation for a ROI `roi_width` frame pixels wide (the paper's 30 of 200)."""
+    return px_of_roi(DILATION_FRACTION, roi_width)
+
+
+def symmetric_shifts(max_shift: int, count: int = SHIFT_COUNT) -> np.ndarray:
+    """`count` whole-pixel shifts from -max_shift to +max_shift, evenly spaced, 0 among them.
+
+    Rounding can make neighbours equal on small ranges; those are kept once.
+    """
+    if max_shift < 0:
+        raise ValueError(f"max_shift must be >= 0, not {max_shift}")
+    steps = np.linspace(-max_shift, max_shift, count | 1)  # an odd count holds 0 exactly
+    return np.unique(np.round(steps).astype(int))
+
+
+def default_shifts(roi_width: int) -> np.ndarray:
+    """The default shifts for a ROI `roi_width` frame pixels wide: +-0.2 of it in 21 steps
+    (`DEFAULT_SHIFTS`, +-40 px in steps of 4, on a 200-pixel-wide ROI)."""
+    return symmetric_shifts(px_of_roi(SHIFT_FRACTION, roi_width))
+
+
 def disk(radius: int) -> np.ndarray:
     """uint8 (2r+1, 2r+1) structuring element: the pixels within Euclidean distance r of the centre."""
     yy, xx = np.mgrid[-radius : radius + 1, -radius : radius + 1]
@@ -149,20 +190,24 @@ def salient_classes(
     roi_box: tuple[int, int, int, int] | None = None,
     threshold: float | None = None,
     salient_share: float | None = None,
-    dilation_px: int = DEFAULT_DILATION_PX,
+    dilation_px: int | None = None,
     class1_share: float = DEFAULT_CLASS1_SHARE,
 ) -> SalientClasses:
     """Split a frame by its saliency mask: salient = mask > threshold inside the ROI, then dilate.
+
+    `dilation_px=None` dilates by `default_dilation_px` of the ROI box's width (the frame's if no box).
 
     The threshold is `threshold` if given; else the one that makes `salient_share` of the ROI
     salient (before dilation) if given; else the one that makes Class 1 (after dilation) cover
     `class1_share` of the ROI. Dilating the salient set by a disk is the same as thresholding the
     mask's grey-level dilation (its maximum over the disk), so that last threshold is one quantile.
     """
-    if dilation_px < 0:
-        raise ValueError(f"dilation_px must be >= 0, not {dilation_px}")
     h, w = mask_frame.shape
     x0, y0, x1, y1 = roi_box if roi_box is not None else (0, 0, w, h)
+    if dilation_px is None:
+        dilation_px = default_dilation_px(x1 - x0)
+    if dilation_px < 0:
+        raise ValueError(f"dilation_px must be >= 0, not {dilation_px}")
     # Only ROI pixels can be salient: everything else is below any threshold.
     in_roi = np.full((h, w), -np.inf, np.float32)
     in_roi[y0:y1, x0:x1] = mask_frame[y0:y1, x0:x1]
@@ -429,10 +474,10 @@ def shift_test(
     model: nn.Module,
     image: np.ndarray,
     roi: Roi | None = None,
-    shifts: Iterable[int] = DEFAULT_SHIFTS,
+    shifts: Iterable[int] | None = None,
     threshold: float | None = None,
     salient_share: float | None = None,
-    dilation_px: int = DEFAULT_DILATION_PX,
+    dilation_px: int | None = None,
     method: Method = DEFAULT_METHOD,
     fill: Fill = DEFAULT_FILL,
     axis: Axis = DEFAULT_AXIS,
@@ -443,6 +488,8 @@ def shift_test(
     """Run the shift test on one camera frame (uint8 HxWx3 RGB); see the module docstring.
 
     `roi=None` uses the checkpoint's ROI (`model.roi`, set by `load_model`), else the default ROI.
+    `shifts=None` and `dilation_px=None` follow the ROI's width in frame pixels (`default_shifts`,
+    `default_dilation_px`); explicit values are frame pixels, used as given.
     `threshold=None` picks the mask value that makes Class 1 cover `class1_share` of the ROI (or,
     if `salient_share` is given, that leaves that share of the ROI salient before dilation).
     `mask`: test a saliency map from elsewhere instead of computing one with `method` (another
@@ -453,10 +500,13 @@ def shift_test(
     fill, axis = check_choice(fill, FILLS, "fill"), check_choice(axis, AXES, "axis")
     method, sign = check_choice(method, METHODS, "method"), check_choice(sign, SIGNS, "sign")
     roi = resolve_roi(model, roi)
-    shifts_arr = np.array(list(shifts), dtype=int)
+    h, w = image.shape[:2]
+    width = roi_width_px(roi, w, h)
+    shifts_arr = default_shifts(width) if shifts is None else np.array(list(shifts), dtype=int)
     if shifts_arr.size == 0:
         raise ValueError("shifts must hold at least one shift")
-    h, w = image.shape[:2]
+    if dilation_px is None:
+        dilation_px = default_dilation_px(width)
     x = to_network_input(image, roi).to(next(model.parameters()).device)  # (1, 3, 66, 200)
     mask_frame, output, name = _frame_mask(model, x, roi, (h, w), method, sign, mask)
     classes = salient_classes(

@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -263,14 +264,19 @@ def shift_summary(
     frames: Sequence[np.ndarray],
     roi: Roi | None = None,
     method: Method = DEFAULT_METHOD,
+    sizes: TrustSettings | None = None,
     **shift_kwargs,
 ) -> ShiftSummary:
-    """The shift test on each frame, summarised (see the module docstring)."""
-    from pilotnet.explain.shift import shift_test
+    """The shift test on each frame, summarised (see the module docstring). `sizes`: the
+    dilation and shifts as functions of each frame's ROI width (default: the shift test's)."""
+    from pilotnet.explain.shift import resolve_roi, shift_test
 
     c1, c2, wh = [], [], []
     for f in frames:
-        r = shift_test(model, f, roi, method=method, **shift_kwargs)
+        kw = dict(shift_kwargs)
+        if sizes is not None:
+            kw.update(_size_kwargs(sizes, resolve_roi(model, roi), f))
+        r = shift_test(model, f, roi, method=method, **kw)
         c1.append(r.fidelity.slope_class1)
         c2.append(r.fidelity.slope_class2)
         wh.append(r.fidelity.slope_whole)
@@ -355,3 +361,337 @@ def to_json(results: dict) -> str:
         return v
 
     return json.dumps(clean(results), indent=2)
+
+
+# --- trust checks over many frames -------------------------------------------------------------
+
+# Per-frame values that the trust tables summarise, per method: (key, label) in table order.
+TRUST_MEASURES: tuple[tuple[str, str], ...] = (
+    ("class1_share", "Class 1 share of the whole image's response"),
+    ("class2_share", "Class 2 share"),
+    ("class1_size", "Class 1 size (mean change / the whole image's)"),
+    ("class2_size", "Class 2 size"),
+    ("r2_whole", "R^2 of the whole-image slope"),
+    ("r2_class1", "R^2 of the Class 1 slope"),
+    ("r2_class2", "R^2 of the Class 2 slope"),
+    ("deletion_area", "deletion area, mask order"),
+    ("deletion_random_area", "deletion area, random order"),
+    ("deletion_ratio", "deletion area / random, per frame"),
+    ("insertion_area", "insertion area, mask order"),
+    ("insertion_random_area", "insertion area, random order"),
+    ("cascade_rank_last", "rank correlation, every layer randomised"),
+    ("cascade_ssim_last", "SSIM, every layer randomised"),
+    ("cascade_rank_conv", "rank correlation, all convs randomised"),
+    ("data_rank", "rank correlation with the shuffled-label model's mask"),
+    ("data_ssim", "SSIM with the shuffled-label model's mask"),
+    ("stability", "correlation with the next frame's mask"),
+    ("stability_compensated", "the same, motion compensated"),
+)
+
+
+@dataclass(frozen=True)
+class TrustSample:
+    """A sampled frame for the trust checks: the frame, the one after it (stability) and its ROI."""
+
+    image: np.ndarray  # uint8 (H, W, 3) RGB
+    following: np.ndarray  # the next frame of the same log
+    roi: Roi
+    source: str  # "recording.mcap#index"
+
+
+@dataclass
+class TrustSettings:
+    """How the trust checks run; the sizes are functions of the ROI width in frame pixels."""
+
+    steps: int = 40  # deletion / insertion steps
+    random_orders: int = 3
+    seed: int = 0
+    dilation: Callable[[int], int] | None = None  # None: the shift test's default for the ROI
+    shifts: Callable[[int], Sequence[int]] | None = None
+
+    def to_dict(self) -> dict:
+        return {"steps": self.steps, "random_orders": self.random_orders, "seed": self.seed}
+
+
+def trust_samples(
+    recordings: Sequence, n: int, model: nn.Module | None = None
+) -> list[TrustSample]:
+    """n frames spread evenly over the recordings (by frame count), each with the frame after it."""
+    usable = [r for r in recordings if len(r) >= 2]
+    sizes = [len(r) - 1 for r in usable]  # the last frame has no successor
+    total = sum(sizes)
+    if total == 0 or n <= 0:
+        return []
+    picks = np.unique(np.linspace(0, total - 1, min(n, total)).round().astype(np.int64))
+    starts = np.cumsum([0, *sizes])
+    out = []
+    for p in picks:
+        k = int(np.searchsorted(starts, p, side="right") - 1)
+        rec, i = usable[k], int(p - starts[k])
+        roi = getattr(model, "roi", None) if model is not None else None
+        roi = rec.roi or roi or Roi()
+        out.append(TrustSample(rec.image(i), rec.image(i + 1), roi, f"{rec.path}#{i}"))
+    return out
+
+
+def _summary(values: Sequence[float]) -> dict:
+    """Median, 10th and 90th percentiles of the finite values, their count, and every value."""
+    v = np.asarray(values, np.float64)
+    ok = v[np.isfinite(v)]
+    if ok.size:
+        p10, med, p90 = (float(q) for q in np.percentile(ok, [10, 50, 90]))
+    else:
+        p10 = med = p90 = math.nan
+    return {"median": med, "p10": p10, "p90": p90, "frames": int(ok.size), "values": v.tolist()}
+
+
+def _size_kwargs(st: TrustSettings, roi: Roi, image: np.ndarray) -> dict:
+    """shift_test's `shifts` and `dilation_px` for this frame's ROI width (None: the defaults)."""
+    from pilotnet.explain.shift import roi_width_px
+
+    width = roi_width_px(roi, image.shape[1], image.shape[0])
+    return {
+        "shifts": None if st.shifts is None else st.shifts(width),
+        "dilation_px": None if st.dilation is None else st.dilation(width),
+    }
+
+
+def _fidelity_values(model: nn.Module, s: TrustSample, mask: np.ndarray, st) -> dict:
+    """The response score of one frame's shift test with the method's mask (66x200)."""
+    from pilotnet.explain.fidelity import response_score
+    from pilotnet.explain.shift import shift_test
+
+    r = shift_test(model, s.image, s.roi, mask=mask, **_size_kwargs(st, s.roi, s.image))
+    sc = response_score(r.shifts, r.class1, r.class2, r.whole)
+    keys = ("class1_share", "class2_share", "class1_size", "class2_size")
+    out = {k: getattr(sc, k) for k in (*keys, "r2_whole", "r2_class1", "r2_class2")}
+    return {
+        **out,
+        "scored": sc.scored,
+        "dilation_px": r.dilation_px,
+        "max_shift_px": int(abs(r.shifts).max()),
+    }
+
+
+def _deletion_values(model: nn.Module, x: torch.Tensor, mask: np.ndarray, st) -> dict:
+    from pilotnet.explain.deletion import deletion_curves
+
+    c = deletion_curves(model, x, mask, st.steps, st.random_orders, st.seed)
+    d, dr = c.deletion_area, c.deletion_random_area
+    return {
+        "deletion_area": d,
+        "deletion_random_area": dr,
+        "deletion_ratio": d / dr if math.isfinite(dr) and dr != 0 else math.nan,
+        "insertion_area": c.insertion_area,
+        "insertion_random_area": c.insertion_random_area,
+        "deletion_scored": not c.reason,
+    }
+
+
+def _stability_values(masks: np.ndarray, nexts: np.ndarray, x: torch.Tensor, xn: torch.Tensor):
+    """Per frame, the correlation of its mask with the next frame's, plain and compensated."""
+    from pilotnet.explain.stability import mask_stability
+
+    plain, comp = [], []
+    for b in range(len(masks)):
+        pair = np.stack([masks[b], nexts[b]])
+        ys = torch.stack([x[b, 0], xn[b, 0]]).cpu().numpy()
+        plain.append(float(mask_stability(pair)[0]))
+        comp.append(float(mask_stability(pair, ys, compensate=True)[0]))
+    return plain, comp
+
+
+def _method_trust(
+    model: nn.Module,
+    samples: Sequence[TrustSample],
+    x: torch.Tensor,
+    xn: torch.Tensor,
+    method: Method,
+    st: TrustSettings,
+    shuffled: nn.Module | None,
+) -> dict:
+    """Every trust measure of one method on every sampled frame: {key: [value per frame]}."""
+    from pilotnet.explain.sanity import cascading_randomisation_batch, data_randomisation, masks_of
+
+    masks = masks_of(model, x, method)  # (B, 66, 200)
+    rows = [
+        {
+            **_fidelity_values(model, s, masks[b], st),
+            **_deletion_values(model, x[b : b + 1], masks[b], st),
+        }
+        for b, s in enumerate(samples)
+    ]
+    values: dict[str, list] = {k: [r[k] for r in rows] for k in rows[0]} if rows else {}
+    cascade = cascading_randomisation_batch(model, x, method, st.seed)
+    values["cascade_rank_last"] = [float(r.rank_correlation[-1]) for r in cascade]
+    values["cascade_ssim_last"] = [float(r.ssim[-1]) for r in cascade]
+    values["cascade_rank_conv"] = [r.after_all_conv for r in cascade]
+    values["cascade_flagged"] = [r.flagged for r in cascade]
+    if shuffled is not None:
+        d = data_randomisation(model, shuffled, x, [method])[method]
+        values["data_rank"], values["data_ssim"] = d.rank_correlation.tolist(), d.ssim.tolist()
+    plain, comp = _stability_values(masks, masks_of(model, xn, method), x, xn)
+    values["stability"], values["stability_compensated"] = plain, comp
+    return values
+
+
+def trust_checks(
+    model: nn.Module,
+    samples: Sequence[TrustSample],
+    methods: Sequence[Method] | None = None,
+    settings: TrustSettings | None = None,
+    shuffled_model: nn.Module | None = None,
+) -> dict:
+    """The trust measures of every method over the sampled frames, as medians and spreads.
+
+    Returns {"frames", "settings", "sources", "methods": {method: {"measures": {key: summary},
+    "no_score": n, "no_deletion_score": n, "flagged": n}}}; every summary holds every frame's
+    value. The data-randomisation rows are there only with a `shuffled_model`.
+    """
+    st = settings or TrustSettings()
+    model.eval()
+    out: dict = {"frames": len(samples), "settings": st.to_dict(), "methods": {}}
+    out["sources"] = [s.source for s in samples]
+    if not samples:
+        return out
+    x = torch.cat([to_network_input([s.image], s.roi) for s in samples])
+    xn = torch.cat([to_network_input([s.following], s.roi) for s in samples])
+    for m in methods or METHODS:
+        v = _method_trust(model, samples, x, xn, m, st, shuffled_model)
+        out["methods"][m] = {
+            "measures": {k: _summary(v[k]) for k, _ in TRUST_MEASURES if k in v},
+            "no_score": int(sum(not ok for ok in v["scored"])),
+            "no_deletion_score": int(sum(not ok for ok in v["deletion_scored"])),
+            "cascade_flagged": int(sum(v["cascade_flagged"])),
+            "dilation_px": v["dilation_px"],
+            "max_shift_px": v["max_shift_px"],
+        }
+    return out
+
+
+def trust_markdown(trust: dict) -> str:
+    """The trust tables: one row per measure, one column per method, median (p10 .. p90)."""
+    methods = list(trust.get("methods", {}))
+    if not methods:
+        return ""
+    head = f"trust checks over {trust['frames']} frames: median (p10 .. p90) [frames]"
+    lines = [head, "", "| measure | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+    for key, label in TRUST_MEASURES:
+        cells = []
+        for m in methods:
+            s = trust["methods"][m]["measures"].get(key)
+            cells.append(
+                "n/a"
+                if s is None or not s["frames"]
+                else f"{s['median']:.2f} ({s['p10']:.2f} .. {s['p90']:.2f}) [{s['frames']}]"
+            )
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    for key, label in (
+        ("no_score", "frames with no response score (whole image barely moves the steering)"),
+        ("no_deletion_score", "frames with no deletion score (blurring barely moves it)"),
+        ("cascade_flagged", "frames whose mask survives randomising every layer (flagged)"),
+    ):
+        lines.append(
+            f"| {label} | " + " | ".join(str(trust["methods"][m][key]) for m in methods) + " |"
+        )
+    lines.append("")
+    return "\n".join(lines)
+
+
+# --- the shuffled-label model of the data-randomisation test ------------------------------------
+
+SHUFFLED_FORMAT = "pilotnet.shuffled-labels.v1"
+
+
+@dataclass(frozen=True)
+class ShuffledSettings:
+    """A quick `pilotnet train --shuffle-labels` run: small enough for a laptop core or two."""
+
+    steps: int = 300
+    batch_size: int = 32
+    fps: float = 10.0  # frames sampled from the logs, as recorded (no augmentation)
+    lr: float = 1e-3
+    seed: int = 0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def shuffled_cache_key(paths: Sequence, fallback_roi: Roi, settings: ShuffledSettings) -> str:
+    """What the shuffled-label model depends on, hashed: the logs (path, size, modification
+    time), the ROI used where a log has none, the settings and this cache's format."""
+    import hashlib
+    import os
+
+    files = []
+    for p in paths:
+        st = os.stat(p)
+        files.append([os.path.abspath(p), st.st_size, st.st_mtime_ns])
+    blob = {
+        "format": SHUFFLED_FORMAT,
+        "logs": files,
+        "roi": fallback_roi.to_dict(),
+        "settings": settings.to_dict(),
+    }
+    return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:20]
+
+
+def _shuffled_samples(paths: Sequence, fallback_roi: Roi, settings: ShuffledSettings):
+    """The logs' frames as recorded (10 fps, no augmentation), one SampleSet, and the ROI."""
+    from pilotnet.logs.reader import open_recording
+    from pilotnet.training.samples import concat, recording_samples
+
+    sets, roi = [], None
+    for p in paths:
+        with open_recording(p) as rec:
+            r = rec.roi or fallback_roi
+            roi = roi or r
+            sets.append(recording_samples(rec, r, fps=settings.fps, augment_per_frame=0))
+    return concat(sets), roi or fallback_roi
+
+
+def shuffled_label_model(
+    paths: Sequence,
+    cache_dir: Path,
+    fallback_roi: Roi | None = None,
+    settings: ShuffledSettings | None = None,
+    progress: bool = False,
+) -> tuple[nn.Module, Path, bool]:
+    """(model, its file, whether it came from the cache) trained on the logs with shuffled labels.
+
+    The model lives in `cache_dir/shuffled-labels-KEY/model.pt` (KEY: `shuffled_cache_key`), a
+    checkpoint like any other (weights and plain data, nothing pickled); a file there that does
+    not load or names another key is trained again.
+    """
+    from pilotnet.errors import PilotNetError
+    from pilotnet.model.checkpoint import load_checkpoint
+    from pilotnet.training.train import TrainConfig, train
+
+    st = settings or ShuffledSettings()
+    roi = fallback_roi or Roi()
+    key = shuffled_cache_key(paths, roi, st)
+    folder = Path(cache_dir) / f"shuffled-labels-{key}"
+    path = folder / "model.pt"
+    if path.is_file():
+        try:
+            ck = load_checkpoint(path)
+            if ck.provenance.get("cache_key") == key:
+                return ck.model.eval(), path, True
+        except PilotNetError:
+            pass  # a damaged cache file: trained again below
+    samples, roi = _shuffled_samples(paths, roi, st)
+    if len(samples) == 0:
+        raise PilotNetError(f"{paths[0]}: no frames with steering for the shuffled-label model")
+    cfg = TrainConfig(
+        steps=st.steps,
+        batch_size=st.batch_size,
+        lr=st.lr,
+        seed=st.seed,
+        shuffle_labels=True,
+        warmup_steps=min(100, max(1, st.steps // 10)),
+        eval_every=st.steps,
+    )
+    prov = {"cache_key": key, "purpose": "data-randomisation test: labels shuffled"}
+    empty = samples.subset(np.zeros(0, np.int64))
+    res = train(samples, empty, folder, cfg, roi, prov, resume=False, progress=progress)
+    return res.model.eval(), path, False

@@ -7,6 +7,10 @@ checkpoint and resumed gives the same weights as an uninterrupted one. The outpu
     model.pt       final weights only, the file to ship or pass as --model
     losses.csv     step, train_loss, val_loss, val_mae, val_rmse, lr, elapsed_s
     losses.png     the loss curves
+
+`TrainConfig.shuffle_labels` trains on the same frames with their labels permuted (seeded): the
+model of Adebayo et al.'s data-randomisation test, which can only memorise, never learn to steer
+(`pilotnet.explain.sanity.data_randomisation`). Validation keeps the true labels.
 """
 
 from __future__ import annotations
@@ -52,6 +56,7 @@ class TrainConfig:
     eval_every: int = 200  # steps between validation passes (and CSV rows)
     checkpoint_every_s: float = 60.0  # wall time between checkpoints
     label_scale: float = 64.0  # the network trains on 1/r * scale (see `fold_output_scale`)
+    shuffle_labels: bool = False  # permute the training labels (data-randomisation test)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -72,6 +77,21 @@ class TrainResult:
     @property
     def final(self) -> dict:
         return self.history[-1] if self.history else {}
+
+
+def shuffled_labels(samples: SampleSet, seed: int) -> SampleSet:
+    """The same frames with their labels (and the curve weights that go with them) permuted by a
+    generator seeded with `seed`: every frame keeps a label, none its own but by chance."""
+    g = torch.Generator().manual_seed(seed * 1_000_003 + 31_337)
+    perm = torch.randperm(len(samples), generator=g)
+    return SampleSet(
+        samples.inputs,
+        samples.labels[perm],
+        samples.weights[perm],
+        samples.groups,
+        list(samples.group_names),
+        samples.views,
+    )
 
 
 def lr_at(step: int, cfg: TrainConfig) -> float:
@@ -387,6 +407,8 @@ def train(
     ckpt_path = out / "checkpoint.pt"
     if len(train_set) == 0:
         raise ValueError("no training samples")
+    if cfg.shuffle_labels:
+        train_set = shuffled_labels(train_set, cfg.seed)
     run, resumed_from = _start(
         train_set, val_set, out, cfg, roi or Roi(), provenance, model_config, resume
     )
@@ -419,7 +441,7 @@ def _restore(path: Path, model: PilotNet, opt: torch.optim.Optimizer, cfg: Train
     if "optimizer" not in extra or "step" not in extra:
         raise CheckpointError(f"{path}: has no training state to resume from")
     saved = extra.get("train_config", {})
-    for key in ("batch_size", "seed", "lr", "steps", "mirror", "label_scale"):
+    for key in ("batch_size", "seed", "lr", "steps", "mirror", "label_scale", "shuffle_labels"):
         if key in saved and saved[key] != getattr(cfg, key):
             raise CheckpointError(
                 f"{path}: was trained with {key}={saved[key]!r}, not {getattr(cfg, key)!r}; "

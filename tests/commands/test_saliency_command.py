@@ -206,3 +206,41 @@ def test_every_command_offers_the_registrys_methods_and_refuses_others(tmp_path,
         lines = err.strip().splitlines()
         assert len(lines) == 1 and needle in lines[0] and "'lrp'" in lines[0], err
         assert ", ".join(names) in lines[0]
+
+
+@pytest.mark.parametrize(
+    "extra,max_shift,dilation",
+    [
+        ([], 64, 48),  # the defaults: 0.2 and 0.15 of the 320-pixel-wide ROI
+        (["--max-shift", "8", "--step", "4", "--dilation", "30"], 8, 30),  # frame pixels, as given
+        (["--max-shift", "5%", "--dilation", "10%"], 16, 32),  # percentages of the ROI width
+    ],
+)
+def test_shift_sizes_follow_the_roi_width_unless_given_in_pixels(
+    tmp_path, small_jpeg, capsys, extra, max_shift, dilation
+):
+    """A 320-wide image with the default (full-width) ROI: the summary names the sizes used, and
+    the Figure 8 CSV holds the shifts from -max to +max."""
+    code, out, err = run(
+        ["saliency", str(small_jpeg), "--model", "untrained", "--out", str(tmp_path / "f")]
+        + ["--format", "png", *extra],
+        capsys,
+    )
+    assert code == 0, err
+    assert f"shifts of up to {max_shift} px" in out and f"dilation {dilation} px" in out
+    rows = (tmp_path / "f" / "fig8_steering_vs_shift.csv").read_text().splitlines()[1:]
+    shifts = [int(float(r.split(",")[0])) for r in rows]
+    assert shifts[0] == -max_shift and shifts[-1] == max_shift
+
+
+def test_a_percentage_that_comes_to_too_many_pixels_is_one_line(tmp_path, capsys):
+    """--dilation 100% of a 320-wide ROI is 320 px, over the 200 px bound: refused in one line."""
+    img = tmp_path / "wide.png"
+    assert cv2.imwrite(str(img), cv2.resize(cv2.imread(str(DEMO)), (320, 60)))
+    code, out, err = run(
+        ["saliency", str(img), "--model", "untrained", "--out", str(tmp_path / "f")]
+        + ["--dilation", "100%"],
+        capsys,
+    )
+    assert code != 0 and "--dilation 100%: 320 frame pixels" in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "f").exists()

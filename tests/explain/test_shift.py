@@ -395,3 +395,51 @@ def test_inpainting_by_groups_equals_one_inpaint_of_the_frame():
     composed[holes] = 0
     one_call = cv2.inpaint(composed, holes.astype(np.uint8), INPAINT_RADIUS, cv2.INPAINT_TELEA)
     np.testing.assert_array_equal(fill_holes(composed, holes, img, "inpaint"), one_call)
+
+
+# --- sizes that follow the frame ---------------------------------------------------------------
+
+
+def test_default_shifts_of_a_200_pixel_roi_are_the_papers_40_px_in_steps_of_4():
+    from pilotnet.explain.shift import DEFAULT_SHIFTS, default_shifts
+
+    assert default_shifts(200).tolist() == list(DEFAULT_SHIFTS)
+
+
+@pytest.mark.parametrize("width", [320, 1280])
+def test_default_shift_range_and_dilation_follow_the_roi_width(width):
+    """On a 320- and a 1280-wide frame (full-width ROI) the defaults are 0.2 and 0.15 of the
+    width, 21 shifts symmetric about 0; explicit pixel values are kept as given."""
+    from pilotnet.options import DILATION_FRACTION, SHIFT_FRACTION
+
+    frame = road_frame(48, width)
+    r = shift_test(seeded_model(), frame, Roi(), salient_share=0.01)
+    top = round(SHIFT_FRACTION * width)  # 64 and 256
+    assert r.dilation_px == round(DILATION_FRACTION * width)  # 48 and 192
+    assert r.shifts.min() == -top and r.shifts.max() == top
+    assert len(r.shifts) == 21 and 0 in r.shifts.tolist()
+    assert r.shifts.tolist() == sorted(-s for s in r.shifts.tolist())
+    kept = shift_test(seeded_model(), frame, Roi(), shifts=[-8, 0, 8], dilation_px=30)
+    assert kept.dilation_px == 30 and kept.shifts.tolist() == [-8, 0, 8]
+
+
+def test_default_dilation_is_a_disk_of_015_of_the_roi_box_width():
+    """One salient pixel in a 320-pixel-wide ROI box grows into a disk of radius 48 frame pixels;
+    a box half as wide halves it."""
+    mask = np.zeros((120, 400), np.float32)
+    mask[60, 200] = 1.0
+    for box, radius in (((40, 0, 360, 120), 48), ((120, 0, 280, 120), 24)):
+        c = salient_classes(mask, box, threshold=0.5)
+        yy, xx = np.nonzero(c.class1)
+        d2 = (yy - 60) ** 2 + (xx - 200) ** 2
+        assert d2.max() <= radius * radius  # nothing beyond the disk
+        assert c.class1[60, 200 + radius] and not c.class1[60, 200 + radius + 1]
+
+
+def test_symmetric_shifts_keep_zero_and_drop_repeats_on_tiny_ranges():
+    from pilotnet.explain.shift import symmetric_shifts
+
+    assert symmetric_shifts(3).tolist() == [-3, -2, -1, 0, 1, 2, 3]
+    assert symmetric_shifts(0).tolist() == [0]
+    with pytest.raises(ValueError):
+        symmetric_shifts(-1)
