@@ -577,6 +577,8 @@ def trust_markdown(trust: dict) -> str:
     head = f"trust checks over {trust['frames']} frames: median (p10 .. p90) [frames]"
     lines = [head, "", "| measure | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
     for key, label in TRUST_MEASURES:
+        if not any(key in trust["methods"][m]["measures"] for m in methods):
+            continue  # not measured (data randomisation without a shuffled-label model)
         cells = []
         for m in methods:
             s = trust["methods"][m]["measures"].get(key)

@@ -123,3 +123,41 @@ def test_a_mask_that_ignores_the_weights_is_flagged(monkeypatch):
     r = cascading_randomisation(EdgeMap(), torch.rand(1, 3, 16, 16), "edges")
     assert r.flagged and r.unchanged_layers == r.layers
     assert np.all(r.ssim == pytest.approx(1.0))
+
+
+def test_batched_randomisation_equals_one_frame_at_a_time():
+    """Every frame's masks, correlations and SSIMs are those of its own one-frame run."""
+    from pilotnet.explain.sanity import cascading_randomisation_batch
+
+    torch.manual_seed(3)
+    model = PilotNet().eval()
+    x = torch.rand(3, 3, 66, 200) * 255
+    batch = cascading_randomisation_batch(model, x, "gradient", seed=5)
+    for b in range(3):
+        one = cascading_randomisation(model, x[b : b + 1], "gradient", seed=5)
+        assert batch[b].layers == one.layers
+        np.testing.assert_allclose(batch[b].masks, one.masks, atol=1e-5)
+        np.testing.assert_allclose(batch[b].rank_correlation, one.rank_correlation, atol=1e-4)
+
+
+def test_data_randomisation_of_a_model_against_itself_and_against_another():
+    """The same weights give the same masks (correlation 1, SSIM 1, flagged); a network with
+    other weights gives other masks, frame by frame."""
+    from pilotnet.explain.sanity import data_randomisation
+
+    torch.manual_seed(0)
+    model = PilotNet().eval()
+    torch.manual_seed(1)
+    other = PilotNet().eval()
+    x = torch.rand(2, 3, 66, 200) * 255
+    same = data_randomisation(model, model, x, ["visualbackprop", "gradient"])
+    for r in same.values():
+        assert r.rank_correlation.shape == (2,) and r.flagged
+        np.testing.assert_allclose(r.rank_correlation, 1.0, atol=1e-9)
+        np.testing.assert_allclose(r.ssim, 1.0, atol=1e-9)
+    diff = data_randomisation(model, other, x, ["gradient"])["gradient"]
+    assert not diff.flagged and np.all(diff.rank_correlation < 0.9)
+    for b in range(2):
+        assert diff.rank_correlation[b] == pytest.approx(
+            spearman(diff.original[b], diff.shuffled[b])
+        )

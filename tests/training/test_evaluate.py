@@ -182,3 +182,85 @@ def test_markdown_and_json():
     assert "| visualbackprop | 0.50 | n/a |" in md
     back = json.loads(to_json(res))
     assert back["shift"][0]["class2_rel_median"] is None
+
+
+# --- trust checks and the shuffled-label model ----------------------------------------------------
+
+
+def small_drive(path, frames: int = 8):
+    """A short real MCAP log: a white line that drifts across grey asphalt, steering following it."""
+    from pilotnet.logs.writer import RecordingWriter
+
+    with RecordingWriter(path, roi=Roi(0.0, 0.25, 1.0, 0.75)) as w:
+        for i in range(frames):
+            img = np.full((80, 240, 3), 90, np.uint8)
+            img[:20] = (150, 190, 230)
+            x = 60 + 12 * i
+            for y in range(20, 80):
+                img[y, x + (y - 20) // 2 : x + (y - 20) // 2 + 4] = 255
+            w.add_frame(i * 100_000_000, img, steering=0.002 * (i - frames / 2))
+    return path
+
+
+def test_trust_checks_give_every_measure_of_every_method_with_its_values(tmp_path):
+    """Two frames, two methods: each measure's summary is the median and percentiles of its
+    per-frame values; the model against itself as the 'shuffled' model correlates 1."""
+    from pilotnet.logs.reader import open_recording
+    from pilotnet.model.network import PilotNet
+    from pilotnet.training.evaluate import (
+        TRUST_MEASURES,
+        TrustSettings,
+        trust_checks,
+        trust_markdown,
+        trust_samples,
+    )
+
+    torch.manual_seed(0)
+    model = PilotNet().eval()
+    with open_recording(small_drive(tmp_path / "d.mcap")) as rec:
+        samples = trust_samples([rec], 2, model)
+        assert [s.source.rsplit("#", 1)[1] for s in samples] == ["0", "6"]  # 7 have a successor
+        st = TrustSettings(steps=4, random_orders=1, dilation=lambda w: w // 10)
+        trust = trust_checks(model, samples, ["visualbackprop", "gradcam"], st, model)
+    assert trust["frames"] == 2
+    for m in ("visualbackprop", "gradcam"):
+        res = trust["methods"][m]
+        assert set(res["measures"]) == {k for k, _ in TRUST_MEASURES}
+        assert res["dilation_px"] == [24, 24]  # 240 // 10: the callable got the ROI width
+        for s in res["measures"].values():
+            v = np.asarray(s["values"], float)
+            assert v.shape == (2,)
+            ok = v[np.isfinite(v)]
+            assert s["frames"] == ok.size
+            if ok.size:
+                assert s["median"] == pytest.approx(np.median(ok))
+                assert s["p10"] <= s["median"] <= s["p90"]
+        assert res["measures"]["data_rank"]["median"] == pytest.approx(1.0)
+        assert res["measures"]["data_ssim"]["median"] == pytest.approx(1.0)
+    table = trust_markdown(trust)
+    assert "| deletion area / random, per frame |" in table and "visualbackprop" in table
+    json.loads(to_json({"trust": trust}))  # strict JSON: NaN written as null
+
+
+def test_the_shuffled_label_model_is_trained_once_and_then_read_from_its_cache(tmp_path):
+    """A 2-step run: the second call loads the same file; other settings get another file; a
+    damaged file is trained again. The checkpoint says its labels were shuffled."""
+    from pilotnet.model.checkpoint import load_checkpoint
+    from pilotnet.training.evaluate import ShuffledSettings, shuffled_label_model
+
+    log = small_drive(tmp_path / "d.mcap")
+    cache = tmp_path / "cache"
+    st = ShuffledSettings(steps=2, batch_size=4)
+    m1, p1, cached1 = shuffled_label_model([log], cache, None, st)
+    m2, p2, cached2 = shuffled_label_model([log], cache, None, st)
+    assert (cached1, cached2) == (False, True) and p1 == p2 and p1.parent.parent == cache
+    x = torch.rand(1, 3, 66, 200) * 255
+    torch.testing.assert_close(m1(x), m2(x))
+    assert load_checkpoint(p1).provenance["train_config"]["shuffle_labels"] is True
+    _, p3, cached3 = shuffled_label_model(
+        [log], cache, None, ShuffledSettings(steps=3, batch_size=4)
+    )
+    assert p3 != p1 and not cached3
+    p1.write_bytes(b"not a checkpoint")
+    _, p4, cached4 = shuffled_label_model([log], cache, None, st)
+    assert p4 == p1 and not cached4 and load_checkpoint(p4).provenance["cache_key"]

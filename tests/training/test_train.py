@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 
 import numpy as np
@@ -229,3 +230,48 @@ def test_too_strong_a_penalty_is_reported_as_silent_layers(tmp_path):
     assert train(tr, va, tmp_path / "a", small_cfg(**kw), progress=False).silent_layers == []
     dead = train(tr, va, tmp_path / "b", small_cfg(activation_l1=5.0, **kw), progress=False)
     assert dead.silent_layers, "a weight of 5 should silence the conv stack"
+
+
+def test_shuffled_labels_are_a_seeded_permutation_of_the_same_frames():
+    """Inputs untouched, the same labels in another order (weights move with them), the same
+    order for the same seed and another for another seed."""
+    from pilotnet.training.train import shuffled_labels
+
+    n = 50
+    labels = torch.linspace(-0.05, 0.05, n)
+    s = SampleSet(
+        torch.randint(0, 255, (n, 3, 66, 200), dtype=torch.uint8),
+        labels,
+        labels.abs() * 10 + 1,
+        np.zeros(n, np.int64),
+        ["g"],
+    )
+    a, b, c = shuffled_labels(s, 0), shuffled_labels(s, 0), shuffled_labels(s, 1)
+    assert a.inputs is s.inputs
+    assert sorted(a.labels.tolist()) == sorted(labels.tolist())
+    assert not torch.equal(a.labels, labels) and torch.equal(a.labels, b.labels)
+    assert not torch.equal(a.labels, c.labels)
+    torch.testing.assert_close(a.weights, a.labels.abs() * 10 + 1)
+
+
+def test_a_shuffled_label_run_says_so_in_its_checkpoint_and_cannot_resume_a_real_one(tmp_path):
+    """train_config records shuffle_labels; resuming a real run with it set is refused."""
+    n = 40
+    g = torch.Generator().manual_seed(0)
+    s = SampleSet(
+        torch.randint(0, 255, (n, 3, 66, 200), dtype=torch.uint8, generator=g),
+        torch.rand(n, generator=g) * 0.02 - 0.01,
+        torch.ones(n),
+        np.zeros(n, np.int64),
+        ["g"],
+    )
+    cfg = TrainConfig(steps=2, batch_size=4, warmup_steps=1, eval_every=2, shuffle_labels=True)
+    train(s, s, tmp_path / "shuffled", cfg, progress=False)
+    saved = load_checkpoint(tmp_path / "shuffled" / "model.pt").provenance["train_config"]
+    assert saved["shuffle_labels"] is True
+    real = TrainConfig(steps=4, batch_size=4, warmup_steps=1, eval_every=2)
+    train(s, s, tmp_path / "real", real, progress=False, stop_after=2)
+    with pytest.raises(CheckpointError, match="shuffle_labels"):
+        train(
+            s, s, tmp_path / "real", dataclasses.replace(real, shuffle_labels=True), progress=False
+        )
