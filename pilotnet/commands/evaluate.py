@@ -19,12 +19,16 @@ MAX_SHUFFLED_STEPS = 100_000
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "evaluate",
-        help="open-loop MAE/RMSE, closed-loop autonomy, shift test and saliency vs ground truth",
+        help="open-loop MAE/RMSE, closed-loop autonomy, shift test, saliency vs ground truth, trust",
         description=(
             "Evaluate a model. On recordings: open-loop MAE and RMSE of 1/r against the logged "
             "steering, the shift test on sampled frames and, where the log has ground-truth labels, "
             "the saliency mass share per class. With --closed-loop: drive unseen road worlds, count "
-            "interventions (> 1 m off the lane centre) and report the paper's autonomy."
+            "interventions (> 1 m off the lane centre) and report the paper's autonomy. With "
+            "--trust-frames N: every trust measure of every method over N frames (response "
+            "score, deletion/insertion, parameter and data randomisation, temporal stability) "
+            "as median, 10th and 90th percentiles, and every per-frame value in --json. The "
+            "shift test's sizes follow the ROI width unless --dilation/--max-shift say otherwise."
         ),
     )
     p.add_argument("recordings", nargs="*", type=Path, help="MCAP drive logs or folders of them")

@@ -263,6 +263,10 @@ def _same_file(a: Path, b: Path) -> bool:
 def _ship(args: argparse.Namespace) -> int:
     if args.recordings:
         raise PilotNetError("--ship builds its own drives; give no recordings")
+    if getattr(args, "shuffle_labels", False):
+        raise PilotNetError(
+            "--shuffle-labels trains a sanity-check model on given recordings, not --ship"
+        )
     from pilotnet.training.shipped import rebuild_shipped
 
     out = args.out or Path("runs/ship")

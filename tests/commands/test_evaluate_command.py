@@ -89,3 +89,10 @@ def test_train_shuffle_labels_writes_a_model_that_says_so(tmp_path, capsys):
     assert "shuffled labels" in capsys.readouterr().out
     prov = load_checkpoint(out / "model.pt").provenance
     assert prov["train_config"]["shuffle_labels"] is True
+
+
+def test_shuffle_labels_does_not_go_with_ship(tmp_path, capsys):
+    assert main(["train", "--ship", "--shuffle-labels", "--out", str(tmp_path / "s")]) != 0
+    err = capsys.readouterr().err.strip()
+    assert "--shuffle-labels" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "s").exists()
