@@ -11,6 +11,10 @@
   class divided by the class's share of the ROI area. Above 1: the mask concentrates there. Mass
   and area are pooled over frames before dividing, so a class that is tiny in one frame does not
   dominate the average.
+- Trust checks over many frames (`trust_checks`): every measure of `pilotnet.explain`'s fidelity,
+  deletion, sanity and stability modules for every method, as medians with the 10th and 90th
+  percentiles; the data-randomisation test's model is trained on shuffled labels and cached
+  (`shuffled_label_model`).
 """
 
 from __future__ import annotations
@@ -416,7 +420,10 @@ class TrustSettings:
 def trust_samples(
     recordings: Sequence, n: int, model: nn.Module | None = None
 ) -> list[TrustSample]:
-    """n frames spread evenly over the recordings (by frame count), each with the frame after it."""
+    """n frames spread evenly over the recordings (by frame count), each with the frame after it.
+
+    ROI: the recording's, else the model's (`model.roi`), else the default: the part of each
+    log's frame that its own camera set-up says holds the road."""
     usable = [r for r in recordings if len(r) >= 2]
     sizes = [len(r) - 1 for r in usable]  # the last frame has no successor
     total = sum(sizes)
