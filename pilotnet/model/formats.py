@@ -160,7 +160,7 @@ def open_model(path: str | os.PathLike, options: ImportOptions | None = None) ->
         blob = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises many kinds for a foreign or damaged file
         raise CheckpointError(
-            f"{p}: not a PilotNet checkpoint, nor a Keras .h5, TorchScript, torch.export or "
+            f"{p}: not a PilotNet checkpoint, nor a Keras .h5, ONNX, TorchScript, torch.export or "
             f"PyTorch state_dict file ({state_dict.load_failure(e)})"
         ) from None
     if isinstance(blob, dict) and blob.get("format") == "pilotnet-checkpoint":
