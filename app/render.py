@@ -12,7 +12,7 @@ import collections
 import threading
 import time
 import traceback
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import viser
 
@@ -32,6 +32,14 @@ if TYPE_CHECKING:
 # costs the browser a re-render and layout of the panel.
 TEXT_HZ = 4.0
 MAX_PUSH_HZ = 40.0  # the browser shows fewer images a second; more only builds a queue
+
+
+class LiveSource(Protocol):
+    """Something that shows on the monitor instead of the recording (a live drive, `app.drive`)."""
+
+    def show(self, s: ViewState) -> bool:
+        """Show what it has for state `s`; False when it has nothing and the recording shows."""
+        ...
 
 
 class TimeText:
@@ -82,6 +90,7 @@ class MonitorWorker:
         self.client = client
         self._warn = warn  # (reason, title): told once per reason
         self.shown_key: FrameKey | None = None  # what the monitor shows (None: a placeholder)
+        self.live: LiveSource | None = None  # shows instead of the recording while it says so
         self._frame: Frame | None = None  # the frame of `rendered.analysis`
         self._render_started = 0.0
         self._next_tick = 0.0
@@ -146,6 +155,8 @@ class MonitorWorker:
 
     def render(self, s: ViewState) -> None:
         """Show the monitor for state `s`, then hand the slower panels on."""
+        if self.live is not None and self.live.show(s):
+            return
         t_begin = time.monotonic()
         cat = self.tab.catalog
         if not cat:

@@ -33,10 +33,12 @@ class Explorer:
         verbose: bool = False,
         cache_mb: int = 512,
         token: str | None = None,
+        record_dir: str | Path | None = None,
     ):
         """`token`: required in every websocket's URL; None makes one up when `host` is not
-        loopback (the server is then reachable from the network), and requires none otherwise."""
-        self.shared = Shared.build(paths, model, model_label, cache_mb)
+        loopback (the server is then reachable from the network), and requires none otherwise.
+        `record_dir`: the folder live drives are recorded into (listed with the recordings)."""
+        self.shared = Shared.build(paths, model, model_label, cache_mb, record_dir)
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         if token is None and not is_loopback(host):
             token = new_token()

@@ -14,6 +14,7 @@ import viser
 
 from app.controls import Controls
 from app.downloads import Downloads
+from app.drive import DriveMode
 from app.frames import FrameSource
 from app.panels import PanelWorker
 from app.render import MonitorWorker, TimeText
@@ -79,6 +80,10 @@ class ClientSession:
             client,
             self.warn_once,
         )
+        self.drive = DriveMode(
+            shared, self.tab, self.widgets, self.rendered, self.panels, self.monitor, self.controls
+        )
+        self.drive.wire()
 
     def _on_play(self) -> None:
         self.monitor.restart_clock()
@@ -103,6 +108,7 @@ class ClientSession:
     def close(self) -> None:
         """Stop the workers and the work under way (shift test, export): the tab is gone."""
         self.tab.closed.set()
+        self.drive.close()
         self.tab.dirty.set()
         self.panels.wake()
         self.curves.close()

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 
 from app.analysis import level_names
-from app.catalog import RecordingInfo, build_catalog
+from app.catalog import RecordingInfo, build_catalog, describe
 from app.lrucache import LruCache
 from app.shiftview import CurveStore
 
@@ -28,6 +30,7 @@ class Shared:
     frame_cache: LruCache  # frames already read, analysed and composed, by `FrameKey`
     curve_store: CurveStore  # shift-test curves, computed once for all tabs
     level_names: tuple[str, ...] = ()  # VisualBackProp's levels, lowest first: conv1, pool1, ...
+    record_dir: Path | None = None  # where live drives are recorded (None: not at all)
 
     @classmethod
     def build(
@@ -36,13 +39,30 @@ class Shared:
         model: torch.nn.Module,
         model_label: str = "",
         cache_mb: int = 512,
+        record_dir: str | os.PathLike | None = None,
     ) -> Shared:
-        """The catalog of `paths`, the model in eval mode and empty caches (`cache_mb` for frames)."""
+        """The catalog of `paths` (and of `record_dir`, where live drives are recorded), the model
+        in eval mode and empty caches (`cache_mb` for frames)."""
+        folder = Path(record_dir).resolve() if record_dir is not None else None
         return cls(
             model=model.eval(),
             model_label=model_label,
-            catalog=tuple(build_catalog(paths)),
+            catalog=tuple(build_catalog([*paths, *([folder] if folder else [])])),
             frame_cache=LruCache(cache_mb * 10**6),
             curve_store=CurveStore(),
             level_names=level_names(model),
+            record_dir=folder,
         )
+
+    def add_recording(self, path: str | os.PathLike) -> tuple[RecordingInfo, ...]:
+        """Append a log written while serving (a recorded drive) to the catalog; the new catalog.
+
+        The one change a `Shared` allows: append-only, so every index handed out before (the
+        frame cache's keys, the tabs' selections) keeps naming the same recording."""
+        info = describe(Path(path))
+        with _CATALOG_LOCK:
+            object.__setattr__(self, "catalog", (*self.catalog, info))
+            return self.catalog
+
+
+_CATALOG_LOCK = threading.Lock()

@@ -100,6 +100,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "shows it at once (default 512, the last 80 frames of 960x540; 0 keeps none)"
         ),
     )
+    p.add_argument(
+        "--record-dir",
+        default=None,
+        metavar="DIR",
+        help="folder where the Drive mode's Record button writes drives (listed with the "
+        "recordings; default: no recording)",
+    )
     add_model_flags(p)
     p.set_defaults(func=run)
 
@@ -111,9 +118,12 @@ def serve(
     port: int = 8080,
     cache_mb: int = 512,
     options: ImportOptions | None = None,
+    record_dir: str | Path | None = None,
 ) -> int:
     """Run the explorer until interrupted; the lead's `pilotnet demo` calls this too."""
     check_address(host, port)  # before the model loads: at once
+    if record_dir is not None and not Path(record_dir).is_dir():
+        raise ServeError(f"--record-dir {record_dir}: no such folder")
     from pilotnet.model.checkpoint import resolve_model  # torch: only once the command runs
 
     m, label, notes = resolve_model(model, options)
@@ -131,6 +141,7 @@ def serve(
             port,
             model_label=label,
             cache_mb=cache_mb,
+            record_dir=record_dir,
         )
         n_ok = sum(1 for i in explorer.catalog if not i.error)
         print(
@@ -165,4 +176,12 @@ def _network_warning(host: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    return serve(args.paths, args.model, args.host, args.port, args.cache_mb, import_options(args))
+    return serve(
+        args.paths,
+        args.model,
+        args.host,
+        args.port,
+        args.cache_mb,
+        import_options(args),
+        args.record_dir,
+    )
