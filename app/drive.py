@@ -241,11 +241,16 @@ class DriveMode:
         self.client.add_notification(title, reason, color="yellow", auto_close_seconds=5)
 
     def close(self) -> None:
-        """The tab is gone: stop the drive, keep what was recorded."""
+        """The tab is gone: stop the drive, keep what was recorded, and wait for the monitor's
+        worker, busy with the drive's frames until now, to end (a thread still inside the
+        model when the process exits aborts it)."""
         try:
             self._finish_recording(self.runner.stop())
         except Exception:
             traceback.print_exc()
+        if self.tab.closed.is_set():
+            self.tab.dirty.set()
+            self.monitor.join(timeout=10.0)
 
 
 def counters_text(live: Live | None, state: str, runner: DriveRunner) -> str:

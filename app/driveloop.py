@@ -1,11 +1,12 @@
 """One tab's live drive: the control loop in a thread of its own at the drive's fixed rate, and
 what the tab's monitor worker shows of it.
 
-Each control step renders nothing new for the screen: it runs the network (with VisualBackProp,
-whose mask a recording keeps) on the camera frame, steps the car with the network's steering or
-the person's, and publishes the result as the latest. The monitor's worker (`app.render`) is
-woken and composes the latest step it finds; steps that came meanwhile are never shown, and the
-control loop never waits for the screen. Take-over, pushes and light changes are handed to the
+Each control step runs the network on the camera frame (with VisualBackProp while recording,
+whose mask the recording keeps; a plain forward pass otherwise), steps the car with the network's
+steering or the person's, and publishes the frame and the decision as the latest. The monitor's
+worker (`app.render`) is woken and analyses and composes the latest step it finds, on its own
+time: steps that came meanwhile are never shown, and the control loop never waits for the
+screen. Take-over, pushes and light changes are handed to the
 control thread as commands and run between two steps, so a step's frame, decision and state
 always belong together (a recording writes exactly what was decided on).
 """
@@ -21,6 +22,7 @@ import traceback
 from collections.abc import Callable
 from typing import NamedTuple
 
+import numpy as np
 import viser
 
 from app import monitor
@@ -32,8 +34,9 @@ from app.panels import PanelJob, PanelWorker
 from app.shared import Shared
 from app.state import FrameKey, Rendered, TabState, ViewState
 from app.widgets import Widgets
+from pilotnet.model.preprocess import crop_resize, roi_to_network_input
 from pilotnet.model.roi import Roi
-from pilotnet.options import DEFAULT_METHOD
+from pilotnet.options import DEFAULT_METHOD, Method
 from pilotnet.training.live import Counters, DriveSetup, LiveDrive, Pacer
 
 # Live frames are keyed in the shared caches (shift-test curves) by a negative "recording"
@@ -42,13 +45,16 @@ _DRIVE_IDS = itertools.count(1)
 
 
 class Live(NamedTuple):
-    """What the control loop last published: the frame analysed, what the wheels did, the counters."""
+    """What the control loop last published: a frame, what the network and the wheels did with
+    it, and the counters after it."""
 
     version: int  # grows with every publish (steps, pushes, light changes)
     index: int  # control steps so far
     t: float  # sim seconds at the frame
-    analysis: FrameAnalysis  # of the frame the next step decides on (VisualBackProp)
-    applied: float | None  # the steering the wheels held over the last step, 1/m
+    frame: np.ndarray  # uint8 (H, W, 3) RGB camera frame
+    prediction: float  # the network's steering on it, 1/m
+    analysis: FrameAnalysis | None  # VisualBackProp's, when the control loop made one (recording)
+    applied: float | None  # the steering the wheels held from this frame on (None: not yet)
     human: bool
     counters: Counters
 
@@ -70,7 +76,7 @@ class DriveRunner:
         self.panels, self.client = panels, client
         self._on_status = on_status  # (latest, state text): the Drive folder's counters
         self.analyzer = Analyzer(shared.model)  # the control loop's own model copy
-        self._display: Analyzer | None = None  # for another saliency method than the loop's
+        self._display = Analyzer(shared.model)  # the monitor's: saliency of the frames shown
         self.drive: LiveDrive | None = None
         self.recorder: DriveRecorder | None = None
         self.human: float | None = None  # the person's steering while held, 1/m
@@ -91,7 +97,15 @@ class DriveRunner:
         self._last_analysis: tuple[tuple[int, str], FrameAnalysis] | None = None
         self.stats: dict[str, collections.deque] = {
             k: collections.deque(maxlen=2000)
-            for k in ("step_wall", "network_ms", "sim_ms", "record_ms", "compose_ms", "push_ms")
+            for k in (
+                "step_wall",
+                "network_ms",
+                "sim_ms",
+                "record_ms",
+                "analyse_ms",
+                "compose_ms",
+                "push_ms",
+            )
         }
         self.shown = self.skipped = 0  # monitor images shown, and steps never shown
 
@@ -161,7 +175,7 @@ class DriveRunner:
             cam = drive.camera
             self.camera = GroundCamera.from_calibration(cam.calibration(), cam.width, cam.height)
             self.drive = drive
-            self._publish(drive, None, False)
+            self._publish(drive, drive.frame, self._predict(drive.frame), None, None, False)
             self.state = "driving" if self._running.is_set() else "paused"
             self._loop(drive, Pacer(setup.rate_hz))
         except Exception as e:  # a bug or a bad world must not leave the tab without a word
@@ -197,42 +211,52 @@ class DriveRunner:
                 drive.push(value)
             elif name == "light":
                 drive.use_light(value)
-            latest = self._latest
-            self._publish(drive, latest.applied if latest else None, bool(latest and latest.human))
+            frame = drive.frame  # the view from where the car is now, not yet decided on
+            self._publish(drive, frame, self._predict(frame), None, None, self.human is not None)
 
     def step_once(self, drive: LiveDrive) -> None:
         """One control step: the network on the frame, the car moved, the result published."""
         t0 = time.perf_counter()
-        latest = self._latest
-        a = latest.analysis if latest is not None else self._analyse(drive)
-        human = self.human
-        t1 = time.perf_counter()
-        step = drive.step(a.prediction, human)
-        t2 = time.perf_counter()
+        frame, human = drive.frame, self.human
         with self._rec_lock:
-            if self.recorder is not None:
-                self.recorder.add(step, a.mask)
+            rec = self.recorder
+        a = self.analyzer.analyse(frame, self.roi, DEFAULT_METHOD) if rec is not None else None
+        kappa = a.prediction if a is not None else self._predict(frame)
+        t1 = time.perf_counter()
+        step = drive.step(kappa, human)
+        t2 = time.perf_counter()
+        if rec is not None and a is not None:
+            rec.add(step, a.mask)
         t3 = time.perf_counter()
-        self._publish(drive, step.applied, step.human)
-        t4 = time.perf_counter()
+        self._publish(drive, frame, kappa, a, step.applied, step.human)
         st = self.stats
         st["step_wall"].append(time.monotonic())
+        st["network_ms"].append(1000 * (t1 - t0))
         st["sim_ms"].append(1000 * (t2 - t1))
         st["record_ms"].append(1000 * (t3 - t2))
-        st["network_ms"].append(1000 * (t1 - t0 + t4 - t3))
 
-    def _analyse(self, drive: LiveDrive) -> FrameAnalysis:
-        return self.analyzer.analyse(drive.frame, self.roi, DEFAULT_METHOD)
+    def _predict(self, frame: np.ndarray) -> float:
+        """The network's steering on `frame` (1/m): one forward pass, no saliency."""
+        spec = self.analyzer.spec
+        x = roi_to_network_input(crop_resize(frame, self.roi, spec.size), spec.colour)
+        return float(self.analyzer.predict(x)[0])
 
-    def _publish(self, drive: LiveDrive, applied: float | None, human: bool) -> Live:
-        """Analyse the frame the next step decides on and make it the latest; wake the monitor."""
-        a = self._analyse(drive)
+    def _publish(
+        self,
+        drive: LiveDrive,
+        frame: np.ndarray,
+        prediction: float,
+        a: FrameAnalysis | None,
+        applied: float | None,
+        human: bool,
+    ) -> None:
+        """Make `frame` and what was decided on it the latest; wake the monitor."""
         c = drive.counters()
         with self._lock:
             version = (self._latest.version + 1) if self._latest is not None else 1
-            self._latest = Live(version, c.steps, drive.sim.t, a, applied, human, c)
+            t = c.time_s - (drive.sim.dt if applied is not None else 0.0)  # at the frame
+            self._latest = Live(version, c.steps, t, frame, prediction, a, applied, human, c)
         self.tab.dirty.set()
-        return self._latest
 
     def latest(self) -> Live | None:
         with self._lock:
@@ -264,17 +288,17 @@ class DriveRunner:
             self.panels.submit(PanelJob(s, key, a, self.camera, live.applied))
         return True
 
-    def _analysis_for(self, live: Live, method: str) -> FrameAnalysis:
-        """The latest frame's analysis with the tab's saliency method (VisualBackProp: the
-        control loop's own; another method is computed here, on the monitor's time)."""
-        if method == DEFAULT_METHOD:
+    def _analysis_for(self, live: Live, method: Method) -> FrameAnalysis:
+        """The latest frame's analysis with the tab's saliency method, computed here on the
+        monitor's time (the control loop's own when it made one)."""
+        if method == DEFAULT_METHOD and live.analysis is not None:
             return live.analysis
         key = (live.version, method)
         if self._last_analysis is not None and self._last_analysis[0] == key:
             return self._last_analysis[1]
-        if self._display is None:
-            self._display = Analyzer(self.shared.model)
-        a = self._display.analyse(live.analysis.frame, live.analysis.roi, method)  # type: ignore[arg-type]
+        t0 = time.perf_counter()
+        a = self._display.analyse(live.frame, self.roi, method)
+        self.stats["analyse_ms"].append(1000 * (time.perf_counter() - t0))
         self._last_analysis = (key, a)
         return a
 

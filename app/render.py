@@ -107,6 +107,11 @@ class MonitorWorker:
         self.tab.dirty.set()
         self._thread.start()
 
+    def join(self, timeout: float | None = None) -> None:
+        """Wait for the worker to end (after the tab's `closed` and `dirty` are set)."""
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+
     def restart_clock(self) -> None:
         """Playback's next frame is due now."""
         self._next_tick = time.monotonic()

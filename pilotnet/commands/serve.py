@@ -141,7 +141,7 @@ def serve(
             port,
             model_label=label,
             cache_mb=cache_mb,
-            record_dir=record_dir,
+            **({"record_dir": record_dir} if record_dir is not None else {}),
         )
         n_ok = sum(1 for i in explorer.catalog if not i.error)
         print(

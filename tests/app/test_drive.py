@@ -52,6 +52,8 @@ def make_tab(tmp_path, viser_tab):
     yield make
     for s in sessions:
         s.close()
+        # A worker still inside the model when the test process exits aborts it: wait for them.
+        assert s.curves.join(60) and s.drive.monitor.join(10) is None
 
 
 def start(session, scenario="grass-edge", seed=10_123, rate=10):
