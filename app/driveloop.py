@@ -59,6 +59,20 @@ class Live(NamedTuple):
     counters: Counters
 
 
+class Laps:
+    """Wall and CPU time (this thread's) of consecutive stages, in milliseconds, into `stats`."""
+
+    def __init__(self, stats):
+        self.stats = stats
+        self._wall, self._cpu = time.perf_counter(), time.thread_time()
+
+    def __call__(self, stage: str) -> None:
+        wall, cpu = time.perf_counter(), time.thread_time()
+        self.stats[f"{stage}_ms"].append(1000 * (wall - self._wall))
+        self.stats[f"{stage}_cpu_ms"].append(1000 * (cpu - self._cpu))
+        self._wall, self._cpu = wall, cpu
+
+
 class DriveRunner:
     """The control thread of one drive and the monitor's view of it (`show`)."""
 
@@ -95,18 +109,11 @@ class DriveRunner:
         self._shown: tuple[int, str] | None = None
         self._shown_version = 0
         self._last_analysis: tuple[tuple[int, str], FrameAnalysis] | None = None
-        self.stats: dict[str, collections.deque] = {
-            k: collections.deque(maxlen=2000)
-            for k in (
-                "step_wall",
-                "network_ms",
-                "sim_ms",
-                "record_ms",
-                "analyse_ms",
-                "compose_ms",
-                "push_ms",
-            )
-        }
+        # For the benchmark: when each step ended, and each stage's wall and CPU milliseconds
+        # ("sim_ms", "sim_cpu_ms", ...: network, sim, record; analyse, compose, push).
+        self.stats: collections.defaultdict[str, collections.deque] = collections.defaultdict(
+            lambda: collections.deque(maxlen=2000)
+        )
         self.shown = self.skipped = 0  # monitor images shown, and steps never shown
 
     @property
@@ -216,24 +223,20 @@ class DriveRunner:
 
     def step_once(self, drive: LiveDrive) -> None:
         """One control step: the network on the frame, the car moved, the result published."""
-        t0 = time.perf_counter()
+        lap = Laps(self.stats)
         frame, human = drive.frame, self.human
         with self._rec_lock:
             rec = self.recorder
         a = self.analyzer.analyse(frame, self.roi, DEFAULT_METHOD) if rec is not None else None
         kappa = a.prediction if a is not None else self._predict(frame)
-        t1 = time.perf_counter()
+        lap("network")
         step = drive.step(kappa, human)
-        t2 = time.perf_counter()
+        lap("sim")
         if rec is not None and a is not None:
             rec.add(step, a.mask)
-        t3 = time.perf_counter()
+        lap("record")
         self._publish(drive, frame, kappa, a, step.applied, step.human)
-        st = self.stats
-        st["step_wall"].append(time.monotonic())
-        st["network_ms"].append(1000 * (t1 - t0))
-        st["sim_ms"].append(1000 * (t2 - t1))
-        st["record_ms"].append(1000 * (t3 - t2))
+        self.stats["step_wall"].append(time.monotonic())
 
     def _predict(self, frame: np.ndarray) -> float:
         """The network's steering on `frame` (1/m): one forward pass, no saliency."""
@@ -296,9 +299,9 @@ class DriveRunner:
         key = (live.version, method)
         if self._last_analysis is not None and self._last_analysis[0] == key:
             return self._last_analysis[1]
-        t0 = time.perf_counter()
+        lap = Laps(self.stats)
         a = self._display.analyse(live.frame, self.roi, method)
-        self.stats["analyse_ms"].append(1000 * (time.perf_counter() - t0))
+        lap("analyse")
         self._last_analysis = (key, a)
         return a
 
@@ -306,19 +309,17 @@ class DriveRunner:
         drive, camera = self.drive, self.camera
         if drive is None or camera is None:
             return  # stopped meanwhile
-        t0 = time.perf_counter()
+        lap = Laps(self.stats)
         setup = drive.setup
         name = f"drive: {setup.scenario} seed {setup.seed} ({drive.light})"
         info = FrameInfo(name, live.index, live.index + 1, live.t, live.applied, camera.assumed)
         img = monitor.compose_monitor(a, camera, info)
-        t1 = time.perf_counter()
+        lap("compose")
         if self.tab.closed.is_set():
             return
         with self.client.atomic():
-            self.w.monitor.image = img
-        t2 = time.perf_counter()
-        self.stats["compose_ms"].append(1000 * (t1 - t0))
-        self.stats["push_ms"].append(1000 * (t2 - t1))
+            self.w.monitor.image = img  # viser encodes the JPEG here, in this thread
+        lap("push")
         if self._shown is not None and self._shown[0] > 0:
             self.skipped += max(0, live.version - self._shown_version - 1)
         self.shown += 1

@@ -215,3 +215,45 @@ def test_stop_hands_the_monitor_back_to_the_recording(make_tab, monkeypatch):
 def test_each_drive_has_a_key_of_its_own():
     ids = {next(driveloop._DRIVE_IDS) for _ in range(3)}
     assert len(ids) == 3
+
+
+def test_serve_hands_the_record_folder_to_the_explorer_and_refuses_a_missing_one(
+    tmp_path, monkeypatch, capsys
+):
+    import types
+
+    import app.server
+    import pilotnet.commands.serve as serve_cmd
+    from pilotnet.cli import main
+
+    seen: dict = {}
+
+    class FakeExplorer:
+        def __init__(self, paths, model, host, port, model_label="", cache_mb=None, **kw):
+            seen.update(kw)
+            self.catalog, self.url, self.reachable_from_network = [], "http://127.0.0.1:1", False
+
+        def stop(self):
+            pass
+
+    def interrupt(_seconds):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(app.server, "Explorer", FakeExplorer)
+    monkeypatch.setattr(serve_cmd, "time", types.SimpleNamespace(sleep=interrupt))
+    assert main(["serve", "--model", "untrained", "--record-dir", str(tmp_path)]) == 0
+    assert seen == {"record_dir": str(tmp_path)}
+    assert main(["serve", "--model", "untrained", "--record-dir", str(tmp_path / "no")]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].endswith(f"--record-dir {tmp_path / 'no'}: no such folder")
+
+
+def test_the_record_folder_is_listed_with_the_recordings(tmp_path):
+    rec = tmp_path / "rec"
+    rec.mkdir()
+    old = write_drive(rec / "drive_old.mcap", n=2)
+    shared = Shared.build(
+        [write_drive(tmp_path / "d.mcap", n=2)], sensitive_model(), record_dir=rec
+    )
+    assert [i.path for i in shared.catalog] == [(tmp_path / "d.mcap").resolve(), old.resolve()]
+    assert shared.record_dir == rec.resolve()
