@@ -261,9 +261,9 @@ def counters_text(live: Live | None, state: str, runner: DriveRunner) -> str:
     auto = "-" if c.autonomy is None else f"{c.autonomy:.1f}%"
     who = "you" if live.human else "the network"
     drive = runner.drive
-    rate = f"{drive.setup.rate_hz:g} Hz" if drive is not None else ""
+    rate = f" at {drive.setup.rate_hz:g} Hz" if drive is not None else ""
     lines = [
-        f"**{md_text(state)}** at {rate}, {who} steering",
+        f"**{md_text(state)}**{rate}, steering: {who}",
         f"distance **{c.distance_m:.0f} m**, time **{c.time_s:.1f} s** "
         f"(network {c.network_s:.1f} s)",
         f"interventions **{c.interventions}**, autonomy **{auto}**",

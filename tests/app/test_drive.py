@@ -257,3 +257,31 @@ def test_the_record_folder_is_listed_with_the_recordings(tmp_path):
     )
     assert [i.path for i in shared.catalog] == [(tmp_path / "d.mcap").resolve(), old.resolve()]
     assert shared.record_dir == rec.resolve()
+
+
+def test_each_tab_drives_its_own_car(tmp_path, viser_tab):
+    from wire_helpers import WireClient
+
+    server, first_client, _wire = viser_tab
+    second_wire = WireClient(server.get_port())
+    clients = wait_for(lambda: len(server.get_clients()) == 2 and server.get_clients())
+    other = next(c for c in clients.values() if c.client_id != first_client.client_id)
+    shared = Shared.build([write_drive(tmp_path / "d.mcap", n=2)], sensitive_model())
+    tabs = [ClientSession(shared, c) for c in (first_client, other)]
+    try:
+        for s in tabs:
+            s.start()
+            wait_for(lambda s=s: s.rendered.renders > 0, what="the first render")
+        a = start(tabs[0], scenario="grass-edge", seed=10_001)
+        b = start(tabs[1], scenario="highway-traffic", seed=10_002)
+        assert a.drive is not b.drive and a.drive.world.scenario != b.drive.world.scenario
+        a.pause(True)
+        wait_for(a.idle.is_set, what="the first tab's car to stop")
+        n_a, n_b = a.latest().index, b.latest().index
+        wait_for(lambda: b.latest().index >= n_b + 3, what="the second tab's car driving on")
+        assert a.latest().index == n_a, "pausing one tab's car leaves the other's alone"
+    finally:
+        for s in tabs:
+            s.close()
+            assert s.curves.join(60) and s.drive.monitor.join(10) is None
+        second_wire.close()
