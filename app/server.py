@@ -36,13 +36,22 @@ class Explorer:
         analysis: list[str | Path] | None = None,
         compare: torch.nn.Module | None = None,
         compare_label: str = "",
+        record_dir: str | Path | None = None,
     ):
         """`token`: required in every websocket's URL; None makes one up when `host` is not
         loopback (the server is then reachable from the network), and requires none otherwise.
         `analysis`: folders holding `pilotnet analyse` tables (`<log name>.parquet`); a table
-        beside its log is found without it."""
+        beside its log is found without it. `compare`: a second model, shown beside the first.
+        `record_dir`: the folder live drives are recorded into (listed with the recordings)."""
         self.shared = Shared.build(
-            paths, model, model_label, cache_mb, analysis or (), compare, compare_label
+            paths,
+            model,
+            model_label,
+            cache_mb,
+            analysis=analysis or (),
+            compare=compare,
+            compare_label=compare_label,
+            record_dir=record_dir,
         )
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         if token is None and not is_loopback(host):

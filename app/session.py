@@ -18,6 +18,7 @@ import viser
 from app.compare import CompareView
 from app.controls import Controls
 from app.downloads import Downloads
+from app.drive import DriveMode
 from app.frames import FrameSource
 from app.link import LinkView
 from app.panels import PanelWorker
@@ -87,6 +88,10 @@ class ClientSession:
             client,
             self.warn_once,
         )
+        self.drive = DriveMode(
+            shared, self.tab, self.widgets, self.rendered, self.panels, self.monitor, self.controls
+        )
+        self.drive.wire()
 
         self.timeline = TimelineView(
             self.tab, self.widgets, shared.timelines, self.frames.roi_for, self.warn_once
@@ -126,6 +131,7 @@ class ClientSession:
     def close(self) -> None:
         """Stop the workers and the work under way (shift test, export): the tab is gone."""
         self.tab.closed.set()
+        self.drive.close()
         self.tab.dirty.set()
         self.panels.wake()
         self.curves.close()

@@ -116,6 +116,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="a folder of `pilotnet analyse` tables for the timeline (repeatable; a table "
         "beside its log is found without it; otherwise the timeline is computed)",
     )
+    p.add_argument(
+        "--record-dir",
+        default=None,
+        metavar="DIR",
+        help="folder where the Drive mode's Record button writes drives (listed with the "
+        "recordings; default: no recording)",
+    )
     add_model_flags(p)
     p.set_defaults(func=run)
 
@@ -129,9 +136,12 @@ def serve(
     options: ImportOptions | None = None,
     analysis: list[Path] | None = None,
     compare: str | None = None,
+    record_dir: str | Path | None = None,
 ) -> int:
     """Run the explorer until interrupted; the lead's `pilotnet demo` calls this too."""
     check_address(host, port)  # before the model loads: at once
+    if record_dir is not None and not Path(record_dir).is_dir():
+        raise ServeError(f"--record-dir {record_dir}: no such folder")
     from pilotnet.model.steering import resolve_model  # torch: only once the command runs
 
     m, label, notes = resolve_model(model, options)
@@ -151,6 +161,8 @@ def serve(
         extra["analysis"] = list(analysis)
     if cm is not None:
         extra.update(compare=cm, compare_label=clabel)
+    if record_dir is not None:
+        extra["record_dir"] = record_dir
     with compute_threads(1):
         explorer = Explorer(
             list(paths) if paths else [BUNDLED_RECORDINGS],
@@ -203,4 +215,5 @@ def run(args: argparse.Namespace) -> int:
         import_options(args),
         args.analysis,
         args.compare,
+        args.record_dir,
     )

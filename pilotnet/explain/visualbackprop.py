@@ -274,9 +274,9 @@ class _UpStep:
         rows = _Axis.of(size_in[0], size[0], kh, sh, ph)
         cols = _Axis.of(size_in[1], size[1], kw, sw, pw)
         cpu = torch.device("cpu")
-        a_h, a_wt = _deconv_matrices(level, size_in, size, cpu, torch.float64)
+        t_h, t_wt = _deconv_matrices(level, size_in, size, cpu, torch.float64)
         (h, w), (hh, ww) = size_in, size
-        a_h, a_wt = a_h.numpy().astype(dtype), a_wt.numpy().astype(dtype)
+        a_h, a_wt = t_h.numpy().astype(dtype), t_wt.numpy().astype(dtype)
         return cls(rows, cols, a_h, a_wt, h * w * ww + hh * h * ww)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
@@ -447,6 +447,7 @@ def _has_own_hooks(model: nn.Module) -> bool:
     """Whether calling `model` (or its features Sequential) would run hooks a direct walk skips."""
     g = nn.modules.module
     f = model.features
+    assert isinstance(f, nn.Module)  # PilotNet's and ChainNet's feature Sequential
     return bool(
         model._forward_hooks
         or model._forward_pre_hooks

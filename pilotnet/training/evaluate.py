@@ -562,8 +562,8 @@ def trust_checks(
     out["sources"] = [s.source for s in samples]
     if not samples:
         return out
-    x = torch.cat([to_network_input([s.image], s.roi) for s in samples])
-    xn = torch.cat([to_network_input([s.following], s.roi) for s in samples])
+    x = torch.cat([model_input(model, [s.image], s.roi) for s in samples])
+    xn = torch.cat([model_input(model, [s.following], s.roi) for s in samples])
     for m in methods or METHODS:
         v = _method_trust(model, samples, x, xn, m, st, shuffled_model)
         out["methods"][m] = {
