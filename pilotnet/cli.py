@@ -21,6 +21,7 @@ COMMAND_MODULES = [
     "pilotnet.commands.sim",
     "pilotnet.commands.train",
     "pilotnet.commands.evaluate",
+    "pilotnet.commands.analyse",
 ]
 
 

@@ -1,0 +1,322 @@
+"""The whole-log analysis pipeline on one machine: open the job, skip what is done, run the rest.
+
+Parts go to worker processes (spawned, one torch and OpenCV thread each), which decode,
+preprocess and run the network in batches and send back the part's columns; the parent commits
+each part as it arrives, so an interrupted run loses only the parts in flight. With the network on
+an accelerator (`device` other than "cpu") the workers only decode and preprocess, and the parent
+runs the network. `pilotnet.analysis.ray_runner` runs the same parts as Ray tasks instead.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import warnings
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from pilotnet.analysis import table
+from pilotnet.analysis.compute import Models, analyse_batches, analyse_part
+from pilotnet.analysis.frames import iter_batches, packed, unpacked
+from pilotnet.analysis.job import (
+    Job,
+    LogJob,
+    ModelInfo,
+    Part,
+    Settings,
+    log_identity,
+    weights_digest,
+)
+from pilotnet.atomic import check_not_input
+from pilotnet.errors import PilotNetError, RecordingError
+from pilotnet.model.roi import Roi
+
+SIDECAR_SUFFIX = ".roi.json"  # the explorer's ROI file beside a log (app/catalog.py)
+
+
+@dataclass
+class LogOutcome:
+    """What happened to one log: its table, whether it was computed or found, its rows."""
+
+    log: str
+    table: Path
+    status: str  # "analysed", "resumed: K of N parts were done", "already analysed: skipped"
+    rows: int
+    unreadable: int  # rows whose frame could not be decoded (their `error` says why)
+
+
+# --- the job --------------------------------------------------------------------------------
+
+
+def sidecar_roi(log: Path) -> Roi | None:
+    """The ROI the explorer saved beside `log`, or None; a damaged sidecar is an error naming it."""
+    side = log.with_name(log.name + SIDECAR_SUFFIX)
+    if not side.exists():
+        return None
+    try:
+        d = json.loads(side.read_text())
+        return Roi(**{k: float(d["roi"][k]) for k in ("left", "top", "width", "height")})
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise RecordingError(f"{side}: not a ROI sidecar ({e})") from None
+
+
+def log_roi(rec, path: Path, model, roi: Roi | None) -> tuple[Roi, str]:
+    """The ROI as the explorer picks it: given, the log's, its sidecar, the model's, the default."""
+    if roi is not None:
+        return roi, "--roi"
+    if rec.roi is not None:
+        return rec.roi, "the log's metadata"
+    side = sidecar_roi(path)
+    if side is not None:
+        return side, "the sidecar " + path.name + SIDECAR_SUFFIX
+    if getattr(model, "roi", None) is not None:
+        return model.roi, "the model's checkpoint"
+    return Roi(), "the default"
+
+
+def _log_job(path: Path, model, roi: Roi | None) -> LogJob:
+    from pilotnet.logs.reader import RecordingWarning, open_recording
+
+    if path.is_dir():
+        raise RecordingError(f"{path}: is a folder, not a drive log")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RecordingWarning)
+        with open_recording(path) as rec:
+            r, source = log_roi(rec, path, model, roi)
+            job = LogJob(
+                str(path.resolve()), path.stem, len(rec), r, source, log_identity(path, rec)
+            )
+    for w in caught:  # what indexing assumed or recovered, once per log, as one line each
+        warnings.warn(w.message, RecordingWarning, stacklevel=3)
+    return job
+
+
+def open_job(
+    logs: Sequence[str | os.PathLike],
+    model_spec: str | None = None,
+    compare_spec: str | None = None,
+    settings: Settings | None = None,
+    device: str = "cpu",
+    roi: Roi | None = None,
+) -> tuple[Job, Models]:
+    """Resolve the models and open every log once (bad input fails here, before any work)."""
+    from pilotnet.model.checkpoint import resolve_model
+
+    if not logs:
+        raise PilotNetError("no logs given")
+    model, label = resolve_model(model_spec)
+    compare = resolve_model(compare_spec) if compare_spec is not None else None
+    jobs = [_log_job(Path(p), model, roi) for p in logs]
+    names: dict[str, str] = {}
+    for j in jobs:
+        if j.name in names and names[j.name] != j.path:
+            raise PilotNetError(
+                f"{j.path}: has the same name as {names[j.name]}; their tables would collide "
+                "(analyse them into different --out folders)"
+            )
+        names[j.name] = j.path
+    unique = tuple({j.path: j for j in jobs}.values())
+    job = Job(
+        logs=unique,
+        settings=settings or Settings(),
+        model=ModelInfo(label, weights_digest(model)),
+        compare=ModelInfo(compare[1], weights_digest(compare[0])) if compare else None,
+        device=device,
+    )
+    return job, Models(model, compare[0] if compare else None)
+
+
+# --- what is left to do --------------------------------------------------------------------
+
+
+@dataclass
+class Plan:
+    """Per log: the parts still to compute (empty when its table is there) and what was found."""
+
+    pending: list[list[Part]]
+    status: list[str]
+
+
+def plan(job: Job, out: Path, overwrite: bool = False) -> Plan:
+    """What is left; PilotNetError for a finished table made otherwise, unless `overwrite`."""
+    pending, status = [], []
+    for k in range(len(job.logs)):
+        found = table.existing_table(out, job, k)
+        if found == "same" and not overwrite:
+            pending.append([])
+            status.append("already analysed: skipped")
+            continue
+        if found and found != "same" and not overwrite:
+            raise PilotNetError(
+                f"{table.final_path(out, job, k)}: already exists and {found}; "
+                "pass --overwrite to replace it, or choose another --out"
+            )
+        if table.stale_parts(out, job, k):
+            warnings.warn(
+                f"{table.parts_folder(out, job, k)}: parts of another run's settings were removed",
+                stacklevel=2,
+            )
+        parts = job.parts(k)
+        todo = [p for p in parts if not table.finished_part(out, job, p)]
+        pending.append(todo)
+        done = len(parts) - len(todo)
+        status.append(f"resumed: {done} of {len(parts)} parts were done" if done else "analysed")
+    return Plan(pending, status)
+
+
+def finish(job: Job, out: Path, plan_: Plan) -> list[LogOutcome]:
+    """Join every log's parts into its table (logs already done are left as they are)."""
+    import pyarrow.parquet as pq
+
+    outcomes = []
+    for k, log in enumerate(job.logs):
+        path = table.final_path(out, job, k)
+        if plan_.status[k] != "already analysed: skipped":
+            table.join_parts(out, job, k)
+        errors = pq.read_table(path, columns=["error"]).column("error")
+        unreadable = len(errors) - errors.null_count
+        outcomes.append(LogOutcome(log.path, path, plan_.status[k], len(errors), unreadable))
+    return outcomes
+
+
+# --- running the parts here ----------------------------------------------------------------
+
+_WORKER: dict = {}
+
+
+def _init_worker(models: Models, job: Job, counter, prepare_only: bool) -> None:
+    import cv2
+    import torch
+
+    torch.set_num_threads(1)  # the workers are the parallelism; threads would fight over cores
+    cv2.setNumThreads(1)
+    _WORKER.update(models=models, job=job, counter=counter, prepare_only=prepare_only)
+
+
+def _counted(batches: Iterator, counter) -> Iterator:
+    for b in batches:
+        yield b
+        with counter.get_lock():
+            counter.value += len(b.frames)
+
+
+def _work(part: Part):
+    w = _WORKER
+    batches = _counted(iter_batches(w["job"], part), w["counter"])
+    if w["prepare_only"]:
+        return part, [packed(b) for b in batches]
+    return part, analyse_batches(w["models"], w["job"], part, batches)
+
+
+def default_workers(device: str) -> int:
+    n = os.cpu_count() or 1
+    return n if device == "cpu" else max(1, n - 1)
+
+
+def run_parts(
+    job: Job,
+    models: Models,
+    parts: list[Part],
+    commit: Callable[[Part, dict], None],
+    workers: int | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> None:
+    """Compute `parts` and `commit` each as it finishes; workers=0 runs them in this process."""
+    workers = default_workers(job.device) if workers is None else workers
+    if workers == 0 or not parts:
+        _run_here(job, models, parts, commit, progress)
+    else:
+        _run_pool(job, models, parts, commit, workers, progress)
+
+
+def _run_here(job, models, parts, commit, progress) -> None:
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as the workers and Ray tasks run: the same arithmetic, same table
+    try:
+        for part in parts:
+            cols = analyse_part(models, job, part)
+            commit(part, cols)
+            if progress:
+                progress(len(cols["frame"]))
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run_pool(job, models, parts, commit, workers, progress) -> None:
+    ctx = mp.get_context("spawn")  # no fork of a process that holds torch's and OpenMP's threads
+    counter = ctx.Value("q", 0)
+    prepare_only = job.device != "cpu"
+    cpu_models = models if not prepare_only else None
+    reported = 0
+    with ctx.Pool(workers, _init_worker, (cpu_models, job, counter, prepare_only)) as pool:
+        window: deque = deque()
+        todo = iter(parts)
+        for part in todo:  # at most two parts per worker in flight: memory stays bounded
+            window.append(pool.apply_async(_work, (part,)))
+            if len(window) >= 2 * workers:
+                break
+        while window:
+            head = window[0]
+            while not head.ready():
+                head.wait(0.2)
+                reported = _report(counter, reported, progress)
+            window.popleft()
+            part, result = head.get()
+            cols = (
+                result
+                if not prepare_only
+                else analyse_batches(models, job, part, map(unpacked, result))
+            )
+            commit(part, cols)
+            nxt = next(todo, None)
+            if nxt is not None:
+                window.append(pool.apply_async(_work, (nxt,)))
+        _report(counter, reported, progress)
+
+
+def _report(counter, reported: int, progress) -> int:
+    now = counter.value
+    if progress and now > reported:
+        progress(now - reported)
+    return now
+
+
+def run(
+    job: Job,
+    models: Models,
+    out: Path,
+    *,
+    workers: int | None = None,
+    overwrite: bool = False,
+    progress: Callable[[int], Callable[[int], None]] | None = None,
+    ray_address: str | None = None,
+    use_ray: bool = False,
+) -> list[LogOutcome]:
+    """Analyse every log of `job` into `out` (created), resuming what an earlier run committed.
+
+    `progress(total)` makes the callback that is told how many more frames were analysed.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for k in range(len(job.logs)):  # an output never replaces an input
+        check_not_input(table.final_path(out, job, k), [log.path for log in job.logs])
+    p = plan(job, out, overwrite)
+    pending = [part for parts in p.pending for part in parts]
+    total = sum(part.stop - part.first for part in pending)
+    tick = progress(total) if progress else None
+
+    def commit(part: Part, cols: dict) -> None:
+        table.write_part(out, job, part, table.to_table(job, part, cols))
+
+    if use_ray:
+        from pilotnet.analysis.ray_runner import run_parts_on_ray
+
+        run_parts_on_ray(job, models, pending, commit, ray_address, tick)
+    else:
+        run_parts(job, models, pending, commit, workers, tick)
+    return finish(job, out, p)
