@@ -29,7 +29,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=__doc__.split("\n\n", 1)[1] if __doc__ else None,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("logs", nargs="+", metavar="LOG", help="MCAP drive logs")
+    p.add_argument("logs", nargs="*", metavar="LOG", help="MCAP drive logs")
     p.add_argument(
         "--model",
         default=None,
@@ -129,6 +129,8 @@ def run(args: argparse.Namespace) -> int:
     if args.ray and Path(args.ray).is_file():
         # `--ray LOG ...`: the optional ADDRESS took the first log; an address is never a file.
         args.logs, args.ray = [args.ray, *args.logs], ""
+    if not args.logs:
+        raise PilotNetError("no LOG given (pilotnet analyse LOG... --out DIR)")
     out = Path(args.out)
     check_output_folder(out)
     device = _device(args.device)

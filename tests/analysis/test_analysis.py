@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -13,6 +15,10 @@ import torch
 
 from pilotnet.analysis import Settings, open_job, read_metadata
 from pilotnet.analysis import analyse as run
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from analysis_helpers import SMALL, same_table  # noqa: E402
+
 from pilotnet.analysis import table as table_mod
 from pilotnet.cli import main
 from pilotnet.explain.deletion import deletion_curves
@@ -20,9 +26,6 @@ from pilotnet.explain.visualbackprop import visual_backprop
 from pilotnet.logs.reader import open_recording
 from pilotnet.model.checkpoint import load_model
 from pilotnet.model.preprocess import to_network_input
-
-# Small parts and batches, so that part edges, warm-up frames and partial batches are all crossed.
-SMALL = dict(part_frames=7, batch_size=3)
 
 
 def brute_force(log, model_path, roi):
@@ -84,22 +87,6 @@ def close_output(a, b, what):
     """Outputs of a batch against one frame's: float32 sums in another order, which the test
     models' 1e4 output scale magnifies (about 1e-4 of an output of 0.4)."""
     assert a == pytest.approx(b, rel=1e-3, abs=1e-4, nan_ok=True), what
-
-
-def same_table(path_a, path_b) -> bool:
-    """Two tables with the same schema and metadata and the same values bit for bit (NaN = NaN,
-    which Arrow's own `equals` does not grant)."""
-    a, b = pq.read_table(path_a), pq.read_table(path_b)
-    if not a.schema.equals(b.schema, check_metadata=True) or a.num_rows != b.num_rows:
-        return False
-    for name in a.column_names:
-        x, y = a.column(name), b.column(name)
-        if pa.types.is_floating(x.type):
-            if not np.array_equal(x.to_numpy(), y.to_numpy(), equal_nan=True):
-                return False
-        elif x.to_pylist() != y.to_pylist():
-            return False
-    return True
 
 
 def read(path):
