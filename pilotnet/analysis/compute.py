@@ -8,6 +8,7 @@ why) or where a value is undefined (a flat mask, the first frame's stability).
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -61,10 +62,20 @@ def float_columns(settings, compare: bool) -> list[str]:
     return names
 
 
-@torch.no_grad()
+def for_analysis(model: nn.Module) -> nn.Module:
+    """A copy of the model with its weights in channels-last order, which CPU convolutions run
+    faster in (the caller's model is left as it is)."""
+    return copy.deepcopy(model).to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+
+
+def _network_tensor(x: np.ndarray, device: str) -> torch.Tensor:
+    return torch.from_numpy(x).to(device).contiguous(memory_format=torch.channels_last)
+
+
+@torch.inference_mode()
 def _run_model(model: nn.Module, x: np.ndarray, device: str) -> tuple[np.ndarray, np.ndarray]:
     """(outputs (G,) float64, masks (G, H, W) float32) of VisualBackProp's one forward pass."""
-    res = visual_backprop(model, torch.from_numpy(x).to(device))
+    res = visual_backprop(model, _network_tensor(x, device))
     return res.output[:, 0].double().cpu().numpy(), res.mask[:, 0].float().cpu().numpy()
 
 
@@ -72,7 +83,7 @@ def _deletion(model: nn.Module, x: np.ndarray, masks: np.ndarray, steps: int, de
     """Deletion and insertion areas (G,) each, in the mask's order (no random floor)."""
     dele, ins = np.full(len(x), math.nan), np.full(len(x), math.nan)
     for g in range(len(x)):
-        xi = torch.from_numpy(x[g : g + 1]).to(device)
+        xi = _network_tensor(x[g : g + 1], device)
         c = deletion_curves(model, xi, masks[g], steps=steps, random_orders=0)
         dele[g], ins[g] = c.deletion_area, c.insertion_area
     return dele, ins
@@ -89,26 +100,22 @@ class _ModelTrack:
     def batch(self, batch: Batch, steering: np.ndarray) -> dict[str, np.ndarray]:
         s, good = self.job.settings, batch.good
         n = len(batch.frames)
-        out_g, masks_g = (
-            _run_model(self.model, batch.x, self.job.device)
-            if good.any()
-            else (
-                np.zeros(0),
-                np.zeros((0, 1, 1), np.float32),
-            )
-        )
+        if good.any():
+            out_g, masks_g = _run_model(self.model, batch.x, self.job.device)
+        else:
+            out_g, masks_g = np.zeros(0), np.zeros((0, 1, 1), np.float32)
         cols = {name: np.full(n, math.nan) for name in model_columns(s)}
         cols["steering_model"][good] = out_g
         cols["steering_error"] = cols["steering_model"] - steering
         for k, v in mask_summaries(masks_g, s.grid_rows, s.grid_cols).items():
             cols[k][good] = v
         masks: list[np.ndarray | None] = [None] * n
-        for j, g in zip(np.flatnonzero(good), range(len(masks_g)), strict=True):
-            masks[j] = masks_g[g]
-        for j in range(n):
-            prev, self.previous = self.previous, masks[j]
-            if prev is not None and masks[j] is not None:
-                cols["stability"][j] = correlation(prev, masks[j])
+        for g, row in enumerate(np.flatnonzero(good).tolist()):
+            masks[row] = masks_g[g]
+        for row, mask in enumerate(masks):
+            prev, self.previous = self.previous, mask
+            if prev is not None and mask is not None:
+                cols["stability"][row] = correlation(prev, mask)
         if s.deletion and good.any():
             d, i = _deletion(self.model, batch.x, masks_g, s.deletion_steps, self.job.device)
             cols["deletion_area"][good], cols["insertion_area"][good] = d, i
@@ -128,9 +135,9 @@ def _empty_columns(job: Job) -> dict[str, list]:
 
 def analyse_batches(models: Models, job: Job, part: Part, batches: Iterable[Batch]) -> dict:
     """The part's columns (name -> numpy array or list of str) from its batches, warm-up removed."""
-    tracks = [_ModelTrack(models.model, job, "")]
+    tracks = [_ModelTrack(for_analysis(models.model), job, "")]
     if models.compare is not None:
-        tracks.append(_ModelTrack(models.compare, job, COMPARE_PREFIX))
+        tracks.append(_ModelTrack(for_analysis(models.compare), job, COMPARE_PREFIX))
     acc = _empty_columns(job)
     for batch in batches:
         acc["frame"].append(batch.frames)

@@ -80,14 +80,18 @@ def iter_batches(job: Job, part: Part) -> Iterator[Batch]:
     size = job.settings.batch_size
     for k in range(0, len(frames), size):
         chunk = frames[k : k + size]
-        read = [_read(rec, i) for i in chunk]
-        good = [img for img, err in read if not err]
-        x = network_input(good, log.roi).numpy() if good else np.zeros((0, 3, 1, 1), np.float32)
+        inputs, errors = [], []
+        for i in chunk:  # preprocessed as decoded: a batch of camera frames is never held
+            img, err = _read(rec, i)
+            errors.append(err)
+            if img is not None:
+                inputs.append(network_input([img], log.roi).numpy())
+        x = np.concatenate(inputs) if inputs else np.zeros((0, 3, 1, 1), np.float32)
         yield Batch(
             frames=np.asarray(chunk, np.int64),
             timestamps_ns=np.asarray([times[i] for i in chunk], np.int64),
             steering=np.asarray([steering_all[i - first] for i in chunk], np.float64),
-            errors=[err for _img, err in read],
+            errors=errors,
             x=x,
         )
 

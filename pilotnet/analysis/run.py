@@ -9,12 +9,13 @@ runs the network. `pilotnet.analysis.ray_runner` runs the same parts as Ray task
 
 from __future__ import annotations
 
+import itertools
 import json
 import multiprocessing as mp
 import os
 import warnings
-from collections import deque
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -142,7 +143,8 @@ class Plan:
 
 def plan(job: Job, out: Path, overwrite: bool = False) -> Plan:
     """What is left; PilotNetError for a finished table made otherwise, unless `overwrite`."""
-    pending, status = [], []
+    pending: list[list[Part]] = []
+    status: list[str] = []
     for k in range(len(job.logs)):
         found = table.existing_table(out, job, k)
         if found == "same" and not overwrite:
@@ -196,16 +198,17 @@ def _init_worker(models: Models, job: Job, counter, prepare_only: bool) -> None:
     _WORKER.update(models=models, job=job, counter=counter, prepare_only=prepare_only)
 
 
-def _counted(batches: Iterator, counter) -> Iterator:
-    for b in batches:
+def _counted(batches: Iterator, counter, warmup: bool) -> Iterator:
+    """The batches, adding each one's rows to the shared counter (the warm-up frame is no row)."""
+    for k, b in enumerate(batches):
         yield b
         with counter.get_lock():
-            counter.value += len(b.frames)
+            counter.value += len(b.frames) - (1 if warmup and k == 0 else 0)
 
 
 def _work(part: Part):
     w = _WORKER
-    batches = _counted(iter_batches(w["job"], part), w["counter"])
+    batches = _counted(iter_batches(w["job"], part), w["counter"], part.has_warmup)
     if w["prepare_only"]:
         return part, [packed(b) for b in batches]
     return part, analyse_batches(w["models"], w["job"], part, batches)
@@ -223,59 +226,66 @@ def run_parts(
     commit: Callable[[Part, dict], None],
     workers: int | None = None,
     progress: Callable[[int], None] | None = None,
+    split: bool | None = None,
 ) -> None:
-    """Compute `parts` and `commit` each as it finishes; workers=0 runs them in this process."""
+    """Compute `parts` and `commit` each as it finishes; workers=0 runs them in this process.
+
+    `split` (default: when the network is not on the CPU) has the workers only decode and
+    preprocess, and this process run the network.
+    """
     workers = default_workers(job.device) if workers is None else workers
+    split = job.device != "cpu" if split is None else split
     if workers == 0 or not parts:
         _run_here(job, models, parts, commit, progress)
     else:
-        _run_pool(job, models, parts, commit, workers, progress)
+        _run_pool(job, models, parts, commit, workers, progress, split)
 
 
-def _run_here(job, models, parts, commit, progress) -> None:
+@contextmanager
+def _one_thread():
+    """torch on one thread, as the workers and Ray tasks run: the same arithmetic, same table."""
     import torch
 
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # as the workers and Ray tasks run: the same arithmetic, same table
+    torch.set_num_threads(1)
     try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run_here(job, models, parts, commit, progress) -> None:
+    with _one_thread():
         for part in parts:
             cols = analyse_part(models, job, part)
             commit(part, cols)
             if progress:
                 progress(len(cols["frame"]))
-    finally:
-        torch.set_num_threads(threads)
 
 
-def _run_pool(job, models, parts, commit, workers, progress) -> None:
+def _run_pool(job, models, parts, commit, workers, progress, split) -> None:
     ctx = mp.get_context("spawn")  # no fork of a process that holds torch's and OpenMP's threads
     counter = ctx.Value("q", 0)
-    prepare_only = job.device != "cpu"
-    cpu_models = models if not prepare_only else None
     reported = 0
-    with ctx.Pool(workers, _init_worker, (cpu_models, job, counter, prepare_only)) as pool:
-        window: deque = deque()
-        todo = iter(parts)
-        for part in todo:  # at most two parts per worker in flight: memory stays bounded
-            window.append(pool.apply_async(_work, (part,)))
-            if len(window) >= 2 * workers:
-                break
-        while window:
-            head = window[0]
-            while not head.ready():
-                head.wait(0.2)
+    todo = iter(parts)
+    args = (None if split else models, job, counter, split)
+    with ctx.Pool(workers, _init_worker, args) as pool, _one_thread():
+        # At most two parts per worker in flight, so memory stays bounded; each part is
+        # committed as soon as it is back, in whatever order, so an interruption loses little.
+        flight = [pool.apply_async(_work, (p,)) for p in itertools.islice(todo, 2 * workers)]
+        while flight:
+            done = [r for r in flight if r.ready()]
+            if not done:
+                flight[0].wait(0.1)
                 reported = _report(counter, reported, progress)
-            window.popleft()
-            part, result = head.get()
-            cols = (
-                result
-                if not prepare_only
-                else analyse_batches(models, job, part, map(unpacked, result))
-            )
-            commit(part, cols)
-            nxt = next(todo, None)
-            if nxt is not None:
-                window.append(pool.apply_async(_work, (nxt,)))
+                continue
+            for r in done:
+                flight.remove(r)
+                part, result = r.get()
+                if split:
+                    result = analyse_batches(models, job, part, map(unpacked, result))
+                commit(part, result)
+                flight += [pool.apply_async(_work, (p,)) for p in itertools.islice(todo, 1)]
         _report(counter, reported, progress)
 
 

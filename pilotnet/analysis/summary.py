@@ -47,6 +47,8 @@ def mask_summaries(masks: np.ndarray, rows: int = 3, cols: int = 3) -> dict[str,
     if m.ndim != 3:
         raise ValueError(f"masks must be (B, H, W), not {m.shape}")
     b, h, w = m.shape
+    if not (1 <= rows <= h and 1 <= cols <= w):
+        raise ValueError(f"a {rows}x{cols} grid does not fit a {h}x{w} mask")
     mass = m.sum((1, 2))
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = np.where(mass > 0, 1.0 / mass, math.nan)
@@ -62,10 +64,11 @@ def mask_summaries(masks: np.ndarray, rows: int = 3, cols: int = 3) -> dict[str,
         "spread_x": np.sqrt(np.maximum(var_x, 0.0)),
         "spread_y": np.sqrt(np.maximum(var_y, 0.0)),
     }
-    # Sum rows then columns into cells: (B, H, W) -> (B, rows, cols) by one-hot matrix products.
-    row_onehot = np.eye(rows)[cell_of(h, rows)]  # (H, rows)
-    col_onehot = np.eye(cols)[cell_of(w, cols)]  # (W, cols)
-    cells = np.einsum("bhw,hr,wc->brc", m, row_onehot, col_onehot) * inv[:, None, None]
+    # A grid cell is a contiguous block of rows and columns: sum each block by reduceat.
+    col_starts = np.searchsorted(cell_of(w, cols), np.arange(cols))
+    row_starts = np.searchsorted(cell_of(h, rows), np.arange(rows))
+    cells = np.add.reduceat(np.add.reduceat(m, col_starts, axis=2), row_starts, axis=1)
+    cells = cells * inv[:, None, None]
     for k, name in enumerate(region_names(rows, cols)):
         out[name] = cells[:, k // cols, k % cols]
     return out

@@ -84,8 +84,8 @@ def close(a, b, what):
 
 
 def close_output(a, b, what):
-    """Outputs of a batch against one frame's: float32 sums in another order, which the test
-    models' 1e4 output scale magnifies (about 1e-4 of an output of 0.4)."""
+    """Outputs of a batch (channels-last) against one frame's: float32 sums in another order,
+    which the test models' 1e4 output scale magnifies (about 1e-4 of an output of 0.4)."""
     assert a == pytest.approx(b, rel=1e-3, abs=1e-4, nan_ok=True), what
 
 
@@ -133,8 +133,10 @@ def test_every_value_equals_the_single_frame_functions(tmp_path, logs, models):
         )
         close(row["models_mask_mean_abs_difference"], np.abs(a["mask"] - b["mask"]).mean(), i)
         c = deletion_curves(model_a, a["x"], a["mask"], steps=8, random_orders=0)
-        close(row["deletion_area"], c.deletion_area, f"frame {i} deletion")
-        close(row["insertion_area"], c.insertion_area, f"frame {i} insertion")
+        # An area divides by f(image) - f(blurred): an output's rounding, 1e-4, over that.
+        tol = 3e-4 / abs(c.output - c.baseline_output)
+        assert row["deletion_area"] == pytest.approx(c.deletion_area, abs=tol), i
+        assert row["insertion_area"] == pytest.approx(c.insertion_area, abs=tol), i
     # The frame after an unreadable one has no previous mask: no stability, said by NaN.
     assert math.isnan(rows[6]["stability"]) and not math.isnan(rows[7]["stability"])
 
@@ -318,3 +320,62 @@ def test_the_table_metadata_is_json_with_the_key_that_resuming_checks(tmp_path, 
     assert meta[b"pilotnet.analysis.key"] == job.key_digest(0).encode()
     assert isinstance(pq.read_table(o.table).column("frame").type, pa.DataType)
     assert torch.get_num_threads() >= 1
+
+
+def same_columns(a: dict, b: dict) -> bool:
+    """Two parts' columns equal bit for bit (NaN = NaN)."""
+    if a.keys() != b.keys():
+        return False
+    for k in a:
+        x, y = np.asarray(a[k]), np.asarray(b[k])
+        ok = np.array_equal(x, y, equal_nan=True) if x.dtype.kind == "f" else list(x) == list(y)
+        if not ok:
+            return False
+    return True
+
+
+def test_workers_that_only_decode_give_the_same_columns_as_one_process(logs, models):
+    """The accelerator layout (workers decode and preprocess, the parent runs the network),
+    exercised on the CPU."""
+    from pilotnet.analysis.run import run_parts
+
+    job, m = open_job([logs[1]], str(models[0]), str(models[1]), Settings(**SMALL))
+    split, here = {}, {}
+    run_parts(job, m, job.parts(0), lambda p, c: split.__setitem__(p.number, c), 2, split=True)
+    run_parts(job, m, job.parts(0), lambda p, c: here.__setitem__(p.number, c), 0)
+    assert split.keys() == here.keys() == {0, 1, 2}
+    assert all(same_columns(split[k], here[k]) for k in here)
+
+
+KILLED_RUN = """
+import os, signal, sys
+import pilotnet.analysis.table as table
+from pilotnet.analysis import Settings, analyse, open_job
+real, done = table.write_part, []
+def write_then_die(*a):
+    if len(done) == 2:
+        os.kill(os.getpid(), signal.SIGKILL)  # no clean-up of any kind runs
+    done.append(real(*a))
+table.write_part = write_then_die
+job, m = open_job([sys.argv[1]], sys.argv[2], settings=Settings(part_frames=7, batch_size=3))
+analyse(job, m, sys.argv[3], workers=0)
+"""
+
+
+def test_a_killed_run_resumes_from_its_committed_parts(tmp_path, logs, models):
+    import os
+    import subprocess
+    import sys as _sys
+
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))
+    args = [_sys.executable, "-c", KILLED_RUN, str(logs[0]), str(models[0]), str(out)]
+    proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == -9, proc.stderr
+    parts = sorted(p.name for p in (out / "plain.parts").glob("*.parquet"))
+    assert parts == ["part-00000.parquet", "part-00001.parquet"]
+    job, m = open_job([logs[0]], str(models[0]), settings=Settings(**SMALL))
+    [resumed] = run(job, m, out, workers=0)
+    assert resumed.status == "resumed: 2 of 4 parts were done"
+    [fresh] = run(job, m, tmp_path / "fresh", workers=0)
+    assert same_table(resumed.table, fresh.table)
