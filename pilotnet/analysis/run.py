@@ -156,16 +156,13 @@ def plan(job: Job, out: Path, overwrite: bool = False) -> Plan:
                 f"{table.final_path(out, job, k)}: already exists and {found}; "
                 "pass --overwrite to replace it, or choose another --out"
             )
-        if table.stale_parts(out, job, k):
-            warnings.warn(
-                f"{table.parts_folder(out, job, k)}: parts of another run's settings were removed",
-                stacklevel=2,
-            )
+        stale = table.stale_parts(out, job, k)
         parts = job.parts(k)
         todo = [p for p in parts if not table.finished_part(out, job, p)]
         pending.append(todo)
         done = len(parts) - len(todo)
-        status.append(f"resumed: {done} of {len(parts)} parts were done" if done else "analysed")
+        said = f"resumed: {done} of {len(parts)} parts were done" if done else "analysed"
+        status.append(said + ("; parts made with other settings were removed" if stale else ""))
     return Plan(pending, status)
 
 

@@ -103,7 +103,7 @@ def _device(name: str) -> str:
 
 def _bar(quiet: bool):
     def make(total: int):
-        if quiet:
+        if quiet or total == 0:
             return None
         from tqdm import tqdm
 

@@ -379,3 +379,23 @@ def test_a_killed_run_resumes_from_its_committed_parts(tmp_path, logs, models):
     assert resumed.status == "resumed: 2 of 4 parts were done"
     [fresh] = run(job, m, tmp_path / "fresh", workers=0)
     assert same_table(resumed.table, fresh.table)
+
+
+def test_unfinished_parts_of_other_settings_are_removed_and_redone(
+    tmp_path, logs, models, monkeypatch
+):
+    real_write = table_mod.write_part
+
+    def one_then_stop(out, job_, part, tbl):
+        real_write(out, job_, part, tbl)
+        raise Interrupted
+
+    job, m = open_job([logs[0]], str(models[0]), settings=Settings(**SMALL))
+    monkeypatch.setattr(table_mod, "write_part", one_then_stop)
+    with pytest.raises(Interrupted):
+        run(job, m, tmp_path, workers=0)
+    monkeypatch.setattr(table_mod, "write_part", real_write)
+    other, m2 = open_job([logs[0]], str(models[0]), settings=Settings(every=2, **SMALL))
+    [o] = run(other, m2, tmp_path, workers=0)
+    assert o.status == "analysed; parts made with other settings were removed"
+    assert pq.read_table(o.table).column("frame").to_pylist() == list(range(0, 23, 2))
