@@ -19,7 +19,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from pilotnet.analysis import table
+import pilotnet.analysis.table as table
 from pilotnet.analysis.compute import Models, analyse_batches, analyse_part
 from pilotnet.analysis.frames import iter_batches, packed, unpacked
 from pilotnet.analysis.job import (
