@@ -100,15 +100,15 @@ class _ModelTrack:
     def batch(self, batch: Batch, steering: np.ndarray) -> dict[str, np.ndarray]:
         s, good = self.job.settings, batch.good
         n = len(batch.frames)
-        if good.any():
-            out_g, masks_g = _run_model(self.model, batch.x, self.job.device)
-        else:
-            out_g, masks_g = np.zeros(0), np.zeros((0, 1, 1), np.float32)
         cols = {name: np.full(n, math.nan) for name in model_columns(s)}
-        cols["steering_model"][good] = out_g
         cols["steering_error"] = cols["steering_model"] - steering
-        for k, v in mask_summaries(masks_g, s.grid_rows, s.grid_cols).items():
-            cols[k][good] = v
+        masks_g = np.zeros((0, 1, 1), np.float32)
+        if good.any():  # a batch of unreadable frames only is all NaN
+            out_g, masks_g = _run_model(self.model, batch.x, self.job.device)
+            cols["steering_model"][good] = out_g
+            cols["steering_error"] = cols["steering_model"] - steering
+            for k, v in mask_summaries(masks_g, s.grid_rows, s.grid_cols).items():
+                cols[k][good] = v
         masks: list[np.ndarray | None] = [None] * n
         for g, row in enumerate(np.flatnonzero(good).tolist()):
             masks[row] = masks_g[g]

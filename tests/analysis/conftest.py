@@ -68,6 +68,12 @@ def logs(tmp_path_factory) -> list[Path]:
 
 
 @pytest.fixture(scope="session")
+def hole_log(tmp_path_factory) -> Path:
+    """A log whose frames 3, 4 and 5 do not decode."""
+    return write_log(tmp_path_factory.mktemp("hole") / "hole.mcap", 12, frozenset({3, 4, 5}))
+
+
+@pytest.fixture(scope="session")
 def models(tmp_path_factory) -> tuple[Path, Path]:
     """Two checkpoints of different seeded sensitive models."""
     d = tmp_path_factory.mktemp("models")

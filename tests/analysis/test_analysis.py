@@ -399,3 +399,16 @@ def test_unfinished_parts_of_other_settings_are_removed_and_redone(
     [o] = run(other, m2, tmp_path, workers=0)
     assert o.status == "analysed; parts made with other settings were removed"
     assert pq.read_table(o.table).column("frame").to_pylist() == list(range(0, 23, 2))
+
+
+def test_a_batch_of_unreadable_frames_only_gives_rows_that_say_so(tmp_path, hole_log, models):
+    """Frames 3, 4, 5 do not decode and make one whole batch of 3: rows of NaN with the reason,
+    and the frame after them has no stability."""
+    job, m = open_job([hole_log], str(models[0]), settings=Settings(**SMALL))
+    [o] = run(job, m, tmp_path, workers=0)
+    rows = read(o.table)
+    assert [r["frame"] for r in rows] == list(range(12)) and o.unreadable == 3
+    for r in rows[3:6]:
+        assert "is corrupt" in r["error"] and math.isnan(r["steering_model"])
+        assert math.isnan(r["centroid_x"]) and not math.isnan(r["steering_driver"])
+    assert math.isnan(rows[6]["stability"]) and not math.isnan(rows[7]["stability"])
