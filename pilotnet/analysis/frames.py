@@ -36,11 +36,12 @@ class Batch:
         return np.array([not e for e in self.errors], bool)
 
 
-def network_input(images: list[np.ndarray], roi: Roi):
-    """RGB frames -> the network's input tensor: the analysis's only preprocessing call."""
+def network_input(images: list[np.ndarray], roi: Roi, size=(66, 200), colour: str = "YUV"):
+    """RGB frames -> the network's input tensor at the model's size and colour (its card): the
+    analysis's only preprocessing call."""
     from pilotnet.model.preprocess import to_network_input
 
-    return to_network_input(images, roi)
+    return to_network_input(images, roi, tuple(size), colour)
 
 
 def recording(path: str):
@@ -85,7 +86,9 @@ def iter_batches(job: Job, part: Part) -> Iterator[Batch]:
             img, err = _read(rec, i)
             errors.append(err)
             if img is not None:
-                inputs.append(network_input([img], log.roi).numpy())
+                inputs.append(
+                    network_input([img], log.roi, job.model.input_size, job.model.colour).numpy()
+                )
         x = np.concatenate(inputs) if inputs else np.zeros((0, 3, 1, 1), np.float32)
         yield Batch(
             frames=np.asarray(chunk, np.int64),

@@ -53,9 +53,13 @@ class ModelInfo:
 
     label: str
     weights_sha256: str
+    input_size: tuple[int, int] = (66, 200)  # the network input its card asks for (h, w)
+    colour: str = "YUV"
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        d["input_size"] = list(self.input_size)
+        return d
 
 
 @dataclass(frozen=True)

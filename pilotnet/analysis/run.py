@@ -104,12 +104,23 @@ def open_job(
     roi: Roi | None = None,
 ) -> tuple[Job, Models]:
     """Resolve the models and open every log once (bad input fails here, before any work)."""
-    from pilotnet.model.checkpoint import resolve_model
+    from pilotnet.model.steering import input_spec, resolve_model
 
     if not logs:
         raise PilotNetError("no logs given")
-    model, label = resolve_model(model_spec)
-    compare = resolve_model(compare_spec) if compare_spec is not None else None
+    model, label, _notes = resolve_model(model_spec)
+    spec = input_spec(model)
+    compare = None
+    if compare_spec is not None:
+        cm, clabel, _cnotes = resolve_model(compare_spec)
+        cs = input_spec(cm)
+        if (cs.size, cs.colour) != (spec.size, spec.colour):
+            raise PilotNetError(
+                f"{compare_spec}: takes {cs.size[0]}x{cs.size[1]} {cs.colour} input, --model "
+                f"{spec.size[0]}x{spec.size[1]} {spec.colour}; analyse compares models of one "
+                "input kind (the explorer's --compare takes any two)"
+            )
+        compare = (cm, clabel)
     jobs = [_log_job(Path(p), model, roi) for p in logs]
     names: dict[str, str] = {}
     for j in jobs:
@@ -123,8 +134,10 @@ def open_job(
     job = Job(
         logs=unique,
         settings=settings or Settings(),
-        model=ModelInfo(label, weights_digest(model)),
-        compare=ModelInfo(compare[1], weights_digest(compare[0])) if compare else None,
+        model=ModelInfo(label, weights_digest(model), spec.size, spec.colour),
+        compare=ModelInfo(compare[1], weights_digest(compare[0]), spec.size, spec.colour)
+        if compare
+        else None,
         device=device,
     )
     return job, Models(model, compare[0] if compare else None)
