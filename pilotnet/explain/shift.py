@@ -178,6 +178,33 @@ def disk(radius: int) -> np.ndarray:
     return (xx * xx + yy * yy <= radius * radius).astype(np.uint8)
 
 
+def disk_dilate(img: np.ndarray, radius: int) -> np.ndarray:
+    """Grey-level dilation of float (H, W) `img` by `disk(radius)`: the same values as
+    `cv2.dilate(img, disk(radius))`, in O(radius) per pixel instead of O(radius^2).
+
+    A disk is a stack of horizontal chords: row dy of it spans +-a(dy), a = floor(sqrt(r^2 - dy^2)).
+    Each chord is a 1-D maximum, which OpenCV does in constant time per pixel; the rows are then
+    combined with the chord's vertical offset. Pixels beyond the border never count, as in cv2.
+    """
+    r = int(radius)
+    if r <= 0:
+        return img.copy()
+    h, _w = img.shape
+    chords: dict[int, np.ndarray] = {}
+    out = np.full_like(img, -np.inf)
+    for dy in range(-min(r, h - 1), min(r, h - 1) + 1):  # rows beyond the image add nothing
+        a = int(np.floor(np.sqrt(r * r - dy * dy)))
+        row = chords.get(a)
+        if row is None:
+            row = chords[a] = np.asarray(cv2.dilate(img, np.ones((1, 2 * a + 1), np.uint8)))
+        # out[y] = max(out[y], row[y + dy]) where y + dy is inside the image
+        if dy >= 0:
+            np.maximum(out[: h - dy], row[dy:], out=out[: h - dy])
+        else:
+            np.maximum(out[-dy:], row[: h + dy], out=out[-dy:])
+    return out
+
+
 def share_threshold(values: np.ndarray, share: float, name: str = "share") -> float:
     """The value that leaves `share` of `values` strictly above it (fewer when values tie)."""
     if not 0 < share < 1:
@@ -213,9 +240,7 @@ def salient_classes(
     in_roi[y0:y1, x0:x1] = mask_frame[y0:y1, x0:x1]
     grown: np.ndarray = in_roi
     if dilation_px > 0:
-        grown = np.asarray(
-            cv2.dilate(in_roi, disk(int(dilation_px)))
-        )  # (H, W): max of the mask over the disk
+        grown = disk_dilate(in_roi, int(dilation_px))  # (H, W): max of the mask over the disk
     if threshold is not None:
         thr, basis = float(threshold), None
     elif salient_share is not None:

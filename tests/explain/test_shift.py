@@ -443,3 +443,12 @@ def test_symmetric_shifts_keep_zero_and_drop_repeats_on_tiny_ranges():
     assert symmetric_shifts(0).tolist() == [0]
     with pytest.raises(ValueError):
         symmetric_shifts(-1)
+
+
+@pytest.mark.parametrize("shape", [(50, 70), (7, 5), (3, 200), (120, 90)])
+@pytest.mark.parametrize("radius", [1, 2, 5, 17, 30, 96])
+def test_the_chord_dilation_equals_opencvs_disk_dilation(shape, radius):
+    from pilotnet.explain.shift import disk_dilate
+
+    img = np.random.default_rng(radius).random(shape).astype(np.float32)
+    np.testing.assert_array_equal(disk_dilate(img, radius), cv2.dilate(img, disk(radius)))
