@@ -17,6 +17,8 @@ import viser
 
 from app import inputs
 from app.catalog import read_sidecar_roi, write_sidecar_roi
+from app.evidence import SIGNED_METHODS
+from app.shiftview import frame_sizes
 from app.state import TabState
 from app.text import md_text
 from app.widgets import Widgets
@@ -41,6 +43,7 @@ class Controls:
         self.default_roi = default_roi
         self._on_play = on_play  # the monitor's worker restarts its playback clock
         self._quiet = False
+        self._roi_width: int | None = None  # frame pixels the shift sizes were set for
 
     @contextlib.contextmanager
     def quietly(self) -> Iterator[None]:
@@ -55,6 +58,29 @@ class Controls:
         """Move the Frame slider to `i` without it calling back (the state already says `i`)."""
         with self.quietly():
             self.w.frame.value = i
+
+    def follow_roi_width(self, roi_width: int) -> None:
+        """Set the shift sliders' range and the dilation for an ROI `roi_width` frame pixels wide,
+        when that width changes (another recording or frame size, an ROI edit): the paper's +-40
+        and 30 px of its 200-pixel input, as fractions of the ROI (`shiftview.frame_sizes`)."""
+        if roi_width == self._roi_width:
+            return
+        self._roi_width = roi_width
+        r, dilation = frame_sizes(roi_width)
+        s, w = self.tab.snapshot(), self.w
+        changes: dict[str, int] = {"dilation_px": dilation}
+        with self.quietly():
+            for h, field in (
+                (w.c1, "class1_shift"),
+                (w.c2, "class2_shift"),
+                (w.whole, "whole_shift"),
+            ):
+                changes[field] = int(np.clip(getattr(s, field), -r, r))
+                h.value = changes[field]  # first: inside both the old range and the new
+                h.min, h.max = -r, r
+            w.dilation.max = max(60, 2 * dilation)
+            w.dilation.value = dilation
+        self.tab.update(**changes)
 
     def wire(self) -> None:
         w = self.w
@@ -75,6 +101,8 @@ class Controls:
         on(w.threshold, lambda: self._number(w.threshold, "threshold", float))
         on(w.fps, lambda: self._number(w.fps, "fps", float))
         on(w.auto, self._toggle_auto)
+        on(w.signed, lambda: self._flag(w.signed, "signed"))
+        on(w.trust_open, lambda: self._flag(w.trust_open, "trust_open"))
         on(w.play, self._toggle_play)
         on(w.recording, self._select_recording)
         for h in (w.roi_left, w.roi_top, w.roi_width, w.roi_height):
@@ -94,6 +122,15 @@ class Controls:
             with self.quietly():
                 handle.value = value
 
+    def _flag(self, handle, field: str) -> None:
+        """A checkbox's value into the state's `field`; one that is not a bool is put back."""
+        v = inputs.flag(handle.value)
+        if v is None:
+            with self.quietly():
+                handle.value = bool(getattr(self.tab.snapshot(), field))
+            return
+        self.tab.update(**{field: v})
+
     def _choose_method(self) -> None:
         method = inputs.choice(self.w.method.value, self.w.method.options)
         if method is None:  # not a method this explorer has: the dropdown goes back
@@ -101,6 +138,7 @@ class Controls:
                 # viser defines `value`'s setter apart from its getter: mypy sees no setter.
                 self.w.method.value = self.tab.snapshot().method  # type: ignore[misc]
             return
+        self.w.signed.disabled = method not in SIGNED_METHODS  # VisualBackProp has no sign
         self.tab.update(method=method)
 
     def _toggle_auto(self) -> None:

@@ -21,7 +21,7 @@ from app.export import (
     png_bytes,
     video_name,
 )
-from app.shiftview import CurveRequest, CurveWorker
+from app.shiftview import CurveWorker, curve_request
 from app.state import Rendered, TabState
 from app.threads import run_in_background_priority
 from app.widgets import FIGURE_FORMATS, FIGURE_LABELS, Widgets
@@ -91,7 +91,7 @@ class Downloads:
             target.add_notification("Nothing exported", "Unknown figure or format.", color="red")
             return
         threshold = None if s.auto_threshold else s.threshold
-        res = self.curves.get(CurveRequest(key, threshold, s.dilation_px))
+        res = self.curves.get(curve_request(key, a, threshold, s.dilation_px))
         note = target.add_notification(
             "Exporting", f"{kind} as {fmt} ...", loading=True, with_close_button=False
         )

@@ -127,11 +127,15 @@ def line_plot(
     title: str = "",
     xlabel: str = "",
     ylabel: str = "",
+    dots: bool = True,
+    level: tuple[float, tuple[int, int, int], str] | None = None,
 ) -> np.ndarray:
     """A small line plot (width, height) with axes, ticks, a legend and a marker per curve.
 
     Each curve is (y values over `x`, colour, legend label); NaN values leave gaps. `markers[i]`
-    puts a dot on curve i at that x (interpolated) with a thin vertical line.
+    puts a dot on curve i at that x (interpolated) with a thin vertical line; `dots=False` draws
+    the lines only (a value that lies on none of the curves). `level` (y, colour, label) draws a
+    dashed horizontal line at y, labelled, inside the y range.
     """
     w, h = size
     img = canvas(h, w, (250, 250, 250))
@@ -140,6 +144,8 @@ def line_plot(
     x = np.asarray(x, np.float64)
     ys = [np.asarray(c[0], np.float64) for c in curves]
     finite = np.concatenate([y[np.isfinite(y)] for y in ys]) if ys else np.zeros(0)
+    if level is not None and np.isfinite(level[0]):
+        finite = np.append(finite, level[0])
     y_lo, y_hi = (float(finite.min()), float(finite.max())) if finite.size else (-1.0, 1.0)
     if y_hi - y_lo < 1e-6:
         y_lo, y_hi = y_lo - 1e-3, y_hi + 1e-3
@@ -177,14 +183,14 @@ def line_plot(
         if mx is not None and np.isfinite(y).any():
             mx = float(np.clip(mx, x_lo, x_hi))
             cv2.line(img, (px(mx), top), (px(mx), top + ph), color, 1, cv2.LINE_AA)
+            if not dots:
+                continue
             ym = float(np.interp(mx, x[np.isfinite(y)], y[np.isfinite(y)]))
             cv2.circle(img, (px(mx), py(ym)), 6, color, -1, cv2.LINE_AA)
             cv2.circle(img, (px(mx), py(ym)), 6, (0, 0, 0), 1, cv2.LINE_AA)
-    lx = left + 8
-    for _, color, label in curves:
-        cv2.line(img, (lx, top + 12), (lx + 18, top + 12), color, 3)
-        text(img, label, (lx + 22, top + 16), 0.42, (30, 30, 30))
-        lx += 34 + text_width(label, 0.42)
+    if level is not None and np.isfinite(level[0]):
+        _dashed_level(img, py(level[0]), left, left + pw, level[1], level[2])
+    _legend(img, left + 8, top, [(color, label) for _, color, label in curves])
     if title:
         text(img, title, (left, 18), 0.5, (20, 20, 20))
     if xlabel:
@@ -192,3 +198,18 @@ def line_plot(
     if ylabel:
         text(img, ylabel, (4, 18), 0.42, axis)
     return img
+
+
+def _dashed_level(img: np.ndarray, y: int, x0: int, x1: int, color, label: str) -> None:
+    """A dashed horizontal line from x0 to x1 at row y, its label above its right end."""
+    for x in range(x0, x1, 12):
+        cv2.line(img, (x, y), (min(x + 7, x1), y), color, 2, cv2.LINE_AA)
+    text(img, label, (x1 - 6 - text_width(label, 0.42), y - 6), 0.42, color)
+
+
+def _legend(img: np.ndarray, x: int, top: int, entries: Sequence[tuple[tuple, str]]) -> None:
+    """A line of colour swatches and labels along the plot's top."""
+    for color, label in entries:
+        cv2.line(img, (x, top + 12), (x + 18, top + 12), color, 3)
+        text(img, label, (x + 22, top + 16), 0.42, (30, 30, 30))
+        x += 34 + text_width(label, 0.42)

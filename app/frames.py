@@ -10,14 +10,15 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from app import monitor
+from app import evidence, monitor
 from app.analysis import Analyzer, FrameAnalysis
 from app.catalog import RecordingInfo, read_sidecar_roi
 from app.geometry import GroundCamera
 from app.monitor import FrameInfo
 from app.shared import Shared
-from app.state import CameraKey, FrameKey, ViewState
+from app.state import CameraKey, FrameKey, ViewState, view_key
 from pilotnet.errors import PilotNetError
+from pilotnet.explain.methods import LABELS
 from pilotnet.model.roi import Roi
 
 if TYPE_CHECKING:
@@ -120,7 +121,11 @@ class FrameSource:
         camera = self.camera_for(key.recording, rec, w, h)
         t_s = (frame.timestamp_ns - _first_ns(rec)) / 1e9
         finfo = FrameInfo(info.name, key.frame, len(rec), t_s, frame.steering, camera.assumed)
-        img = monitor.compose_monitor(a, camera, finfo)
+        salient = None
+        if key.signed:  # the render worker asks for it only for a method with a sign
+            label = evidence.LABEL.format(method=LABELS.get(key.method, key.method))
+            salient = (label, evidence.signed_row(a, analyzer.model, monitor.WIDTH))
+        img = monitor.compose_monitor(a, camera, finfo, salient=salient)
         text = (
             f"t = {t_s:.2f} s of {info.duration_s:.2f} s, {monitor.frame_text(key.frame, len(rec))}"
         )
@@ -149,7 +154,7 @@ class FrameSource:
             return
         if not 0 <= nxt < n:
             return
-        key = FrameKey(s.recording, nxt, s.method, roi)
+        key = view_key(s, roi, nxt)
         if self._prefetch is None or self._prefetch[0] != key:
             if self._prefetch is not None:
                 self._prefetch[1].cancel()  # a wrong guess not yet started: drop it

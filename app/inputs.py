@@ -48,3 +48,8 @@ def index_range(value: object, last: int) -> tuple[int, int] | None:
         return None
     lo, hi = int(ends[0]), int(ends[1])
     return (lo, hi) if lo <= hi else None
+
+
+def flag(value: object) -> bool | None:
+    """A checkbox's value when it is a bool; None for anything else (a crafted 1 or "yes")."""
+    return value if isinstance(value, bool) else None

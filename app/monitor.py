@@ -16,6 +16,7 @@ import numpy as np
 from app import draw
 from app.analysis import FrameAnalysis
 from app.geometry import RIGHT_IS_POSITIVE, GroundCamera, arc_points
+from app.shiftview import shift_readout
 from pilotnet.explain.methods import LABELS
 from pilotnet.model.preprocess import mask_to_frame
 
@@ -174,14 +175,22 @@ def label_bar(s: str, width: int = WIDTH, right: str = "") -> np.ndarray:
 
 
 def compose_monitor(
-    a: FrameAnalysis, camera: GroundCamera, info: FrameInfo, width: int = WIDTH
+    a: FrameAnalysis,
+    camera: GroundCamera,
+    info: FrameInfo,
+    width: int = WIDTH,
+    salient: tuple[str, np.ndarray] | None = None,
 ) -> np.ndarray:
-    """The in-car monitor (paper Fig. 5 and 6): camera with ROI and paths, readouts, salient objects."""
+    """The in-car monitor (paper Fig. 5 and 6): camera with ROI and paths, readouts, salient objects.
+
+    `salient` (caption, row) replaces the salient-objects row (the signed evidence, app.evidence).
+    """
     method = LABELS.get(a.method, a.method)
+    caption, row = salient or (f"Salient objects ({method})", salient_row(a, width))
     rows = [
         readout_strip(a.prediction, info, width),
-        label_bar(f"Salient objects ({method})", width, "ROI (network input) | mask on the frame"),
-        salient_row(a, width),
+        label_bar(caption, width, "ROI (network input) | mask on the frame"),
+        row,
     ]
     # The camera view is drawn straight into the output: the frame is most of the image, and
     # stacking a separate copy of it cost a millisecond per frame.
@@ -316,9 +325,9 @@ def compose_shift(
         )
         cv2.drawContours(img, contours, -1, draw.CLASS1, 3, cv2.LINE_AA)
     strip = draw.canvas(52, width)  # two lines: the readout, then the threshold and fidelity
-    draw.text(
-        strip, f"steering at this shift: {steering_text(steering)}", (10, 22), 0.6, draw.PREDICTED
-    )
+    readout, combined = shift_readout(steering, dict(current), steering_text(steering))
+    scale = 0.6 if draw.text_width(readout, 0.6) <= width - 20 else 0.48
+    draw.text(strip, readout, (10, 22), scale, draw.PREDICTED)
     draw.text(strip, caption, (10, 44), 0.45, draw.DIM)
     rows = [label_bar("Test image (Class 1 outlined in blue)", width), img, strip]
     if shifts is not None and curves:
@@ -334,6 +343,8 @@ def compose_shift(
             title="PilotNet steering output vs pixel shift (Figure 8)",
             xlabel="shift (camera-frame pixels)",
             ylabel="1/m",
+            dots=not combined,  # the combined response lies on none of the curves
+            level=(steering, draw.PREDICTED, "combined response") if combined else None,
         )
         rows.append(plot)
     else:

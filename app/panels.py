@@ -21,9 +21,17 @@ from app import monitor
 from app.analysis import FrameAnalysis
 from app.geometry import GroundCamera
 from app.scene import RoadScene
-from app.shiftview import CurveRequest, CurveWorker, class1_of, predict_roi, shifted_test_image
+from app.shiftview import (
+    CurveRequest,
+    CurveWorker,
+    class1_of,
+    curve_request,
+    predict_roi,
+    shifted_test_image,
+)
 from app.state import FrameKey, Rendered, TabState, ViewState
 from app.threads import run_in_background_priority
+from app.trust import TrustPanel
 from app.widgets import Widgets
 from pilotnet.explain.shift import ShiftTestResult
 
@@ -71,11 +79,13 @@ class PanelWorker:
         client: viser.ClientHandle,
         before_panels,
         on_auto_threshold=lambda _threshold: None,
+        trust: TrustPanel | None = None,
     ):
         self.tab, self.w, self.rendered, self.curves = tab, widgets, rendered, curves
         self._model = model  # the panels' own forward passes
         self._before = before_panels  # called first on each paused frame (the held-back text)
         self._on_auto_threshold = on_auto_threshold  # the threshold the automatic one came to
+        self.trust = trust  # the Trust tab, drawn after the shift test (whose curves it reads)
         self.scene = RoadScene(client)
         self._lock = threading.Lock()
         self._job: PanelJob | None = None
@@ -160,6 +170,9 @@ class PanelWorker:
             self.rendered.layers = layers
             self.layers_key = layers_key
         self._render_shift(job.state, job.key, job.analysis)
+        if self.trust is not None:
+            info = self.tab.catalog[job.key.recording]
+            self.trust.draw(job.state, job.key, job.analysis, info.name)
         if job.key != self.scene_key and self._quiet_for(SCENE_SETTLE_S):
             self._update_scene(job)
 
@@ -189,7 +202,7 @@ class PanelWorker:
     def _render_shift(self, s: ViewState, key: FrameKey, a: FrameAnalysis) -> None:
         """The shift-test panel: test image at the sliders' shifts, curves when they are ready."""
         threshold = None if s.auto_threshold else s.threshold
-        req = CurveRequest(key, threshold, s.dilation_px)
+        req = curve_request(key, a, threshold, s.dilation_px)
         res = self.curves.get(req)
         if res is None:
             self.curves.request(req, a.frame, a.roi, s.method)

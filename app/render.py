@@ -20,7 +20,8 @@ from app import monitor
 from app.controls import Controls
 from app.frames import FrameSource
 from app.panels import PanelJob, PanelWorker
-from app.state import FrameKey, Rendered, TabState, ViewState
+from app.shiftview import roi_width_px
+from app.state import FrameKey, Rendered, TabState, ViewState, view_key
 from app.widgets import Widgets
 from pilotnet.errors import PilotNetError
 
@@ -158,7 +159,7 @@ class MonitorWorker:
             self._show_placeholder(str(e))
             return
         roi = self.frames.roi_for(cat[s.recording], s)
-        key = FrameKey(s.recording, s.frame, s.method, roi)
+        key = view_key(s, roi)
         if key != self.shown_key:
             try:
                 ready = self.frames.get(rec, key)
@@ -192,6 +193,7 @@ class MonitorWorker:
         a, frame = self.rendered.analysis, self._frame
         assert a is not None and frame is not None
         camera = self.frames.camera_for(s.recording, rec, *a.frame.shape[1::-1])
+        self.controls.follow_roi_width(roi_width_px(a.roi, a.frame.shape))
         self.rendered.state = s
         self.rendered.renders += 1
         job = PanelJob(s, key, a, camera, frame.steering)

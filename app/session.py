@@ -3,7 +3,7 @@
 A tab is its state (`app.state`), its widgets (`app.widgets`) and what their callbacks do
 (`app.controls`), where its frames come from (`app.frames`), two workers (the monitor,
 `app.render`; the layers, shift test and 3D view, `app.panels`) and its exports
-(`app.downloads`). It takes what all tabs share as one `Shared` object, so it needs no server.
+(`app.downloads`), and the Trust tab's checks (`app.trust`). It takes what all tabs share as one `Shared` object, so it needs no server.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from app.render import MonitorWorker, TimeText
 from app.shared import Shared
 from app.shiftview import CurveWorker
 from app.state import Rendered, TabState, ViewState
+from app.trust import TrustPanel, trust_worker
 from app.widgets import Widgets
 
 
@@ -43,6 +44,8 @@ class ClientSession:
         self.downloads.wire()
         self.controls.sync_roi()
         self.text = TimeText(self.widgets)
+        self.trust = trust_worker(shared.model, self.tab.dirty.set, shared.trust_store)
+        trust = TrustPanel(self.widgets, self.rendered, self.trust, self.curves, self.tab.closed)
         self.panels = PanelWorker(
             self.tab,
             self.widgets,
@@ -52,6 +55,7 @@ class ClientSession:
             client,
             self.text.flush,
             self.controls.show_auto_threshold,
+            trust,
         )
         self.monitor = MonitorWorker(
             self.tab,
@@ -91,5 +95,6 @@ class ClientSession:
         self.tab.dirty.set()
         self.panels.wake()
         self.curves.close()
+        self.trust.close()
         self.downloads.cancel()
         self.frames.close()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -10,7 +11,10 @@ import torch
 
 from app.catalog import RecordingInfo, build_catalog
 from app.lrucache import LruCache
-from app.shiftview import CurveStore
+from app.shiftview import CurveRequest, CurveStore
+from app.state import FrameKey
+from app.trust import TrustResult, trust_store
+from pilotnet.explain.shift import ShiftTestResult
 
 
 @dataclass(frozen=True)
@@ -25,7 +29,9 @@ class Shared:
     model_label: str
     catalog: tuple[RecordingInfo, ...]
     frame_cache: LruCache  # frames already read, analysed and composed, by `FrameKey`
-    curve_store: CurveStore  # shift-test curves, computed once for all tabs
+    curve_store: CurveStore[CurveRequest, ShiftTestResult]  # shift-test curves, once for all tabs
+    # The Trust tab's checks by frame, computed once for all tabs.
+    trust_store: CurveStore[FrameKey, TrustResult] = dataclasses.field(default_factory=trust_store)
 
     @classmethod
     def build(

@@ -12,13 +12,15 @@ from __future__ import annotations
 import copy
 import threading
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
 
 import cv2
 import numpy as np
 import torch
 
+from app.analysis import FrameAnalysis
 from app.lrucache import LruCache
 from app.state import FrameKey
 from app.threads import run_in_background_priority
@@ -31,7 +33,9 @@ from pilotnet.explain.shift import (
     translate,
 )
 from pilotnet.model.preprocess import Roi, crop_resize, to_network_input
-from pilotnet.options import Fill, Method
+from pilotnet.options import DILATION_FRACTION, SHIFT_FRACTION, Fill, Method, px_of_roi
+
+SHIFT_STEPS = 21  # points of each curve, as DEFAULT_SHIFTS has over the paper's +-40 px
 
 
 @dataclass(frozen=True)
@@ -41,6 +45,60 @@ class CurveRequest:
     key: FrameKey  # the frame, ROI and method
     threshold: float | None  # None: the library's default (a fixed share of the ROI)
     dilation_px: int
+    max_shift: int = max(DEFAULT_SHIFTS)  # frame pixels: the curves run over +-max_shift
+
+    @property
+    def shifts(self) -> np.ndarray:
+        return shift_range(self.max_shift)
+
+
+def shift_range(max_shift: int, steps: int = SHIFT_STEPS) -> np.ndarray:
+    """int shifts from -max_shift to +max_shift in `steps` even steps, 0 among them (as
+    DEFAULT_SHIFTS is for 40)."""
+    half = np.round(np.linspace(0, max(1, int(max_shift)), steps // 2 + 1)).astype(int)
+    return np.unique(np.concatenate([-half, half]))
+
+
+def roi_width_px(roi: Roi, frame_shape: tuple[int, ...]) -> int:
+    """The ROI's width in pixels of a frame of shape (H, W, ...)."""
+    x0, _, x1, _ = roi.pixels(frame_shape[1], frame_shape[0])
+    return x1 - x0
+
+
+def frame_sizes(roi_width: int) -> tuple[int, int]:
+    """(largest shift, dilation) in frame pixels for an ROI `roi_width` pixels wide: the paper's
+    +-40 px and 30 px of its 200-pixel input, as fractions of the width (`pilotnet.options`)."""
+    return px_of_roi(SHIFT_FRACTION, roi_width), px_of_roi(DILATION_FRACTION, roi_width)
+
+
+def curve_request(
+    key: FrameKey, a: FrameAnalysis, threshold: float | None, dilation_px: int
+) -> CurveRequest:
+    """The curves of frame `key` (analysed as `a`): the magnitude mask's, over shifts that
+    follow the ROI's width in pixels."""
+    max_shift, _ = frame_sizes(roi_width_px(a.roi, a.frame.shape))
+    return CurveRequest(key.magnitude(), threshold, dilation_px, max_shift)
+
+
+CURVE_NAMES = {"class1": "Class 1", "class2": "Class 2", "whole": "whole image"}
+
+
+def shift_readout(steering: float, current: dict[str, float], value: str) -> tuple[str, bool]:
+    """The readout line over the shift plot, and whether it is a combined response.
+
+    With one region shifted the steering lies on that region's curve. With two or more (Class 1
+    and Class 2 both moved) it is the response to both moves at once, which none of the
+    single-region curves shows: the line says so, and the plot should not put it on them.
+    """
+    moved = [(k, v) for k, v in current.items() if v]
+    if len(moved) < 2:
+        return f"steering at this shift: {value}", False
+    if {k for k, _ in moved} == {"class1", "class2"}:
+        who = "both shifted"
+    else:
+        who = " and ".join(CURVE_NAMES.get(k, k) for k, _ in moved) + " shifted"
+    shifts = ", ".join(f"{CURVE_NAMES.get(k, k)} {v:+.0f}" for k, v in moved)
+    return f"{who} ({shifts} px): {value}, on none of the curves", True
 
 
 def _result_nbytes(res: ShiftTestResult | str) -> int:
@@ -50,22 +108,32 @@ def _result_nbytes(res: ShiftTestResult | str) -> int:
     return sum(a.nbytes for a in arrays) + res.mask_frame.nbytes
 
 
-class CurveStore:
-    """Shift-test results (or error messages) by request, shared by the tabs' `CurveWorker`s.
+K = TypeVar("K", bound=Hashable)  # a request: what its result depends on
+R = TypeVar("R")  # its result
+
+
+class CurveStore(Generic[K, R]):
+    """Shift-test results (or error messages) by request, shared by the tabs' `CurveWorker`s
+    (and in the same way the Trust tab's checks, with other requests and results).
 
     A worker `claim`s a request before computing it; a second worker asking for the same one
     gets an event to wait on instead, so each request is computed once however many tabs ask.
     """
 
-    def __init__(self, max_bytes: int = 128 * 10**6):  # about 40 results of 960x540 frames
+    def __init__(
+        self,
+        max_bytes: int = 128 * 10**6,  # about 40 results of 960x540 frames
+        nbytes: Callable[[Any], int] = _result_nbytes,  # of a result: what the budget counts
+    ):
         self._results = LruCache(max_bytes)
+        self._nbytes = nbytes
         self._lock = threading.Lock()
-        self._running: dict[CurveRequest, threading.Event] = {}
+        self._running: dict[K, threading.Event] = {}
 
-    def get(self, req: CurveRequest) -> ShiftTestResult | str | None:
+    def get(self, req: K) -> R | str | None:
         return self._results.get(req)
 
-    def claim(self, req: CurveRequest) -> threading.Event | None:
+    def claim(self, req: K) -> threading.Event | None:
         """None: the caller computes `req` and must `put` it; else an event that is set once the
         result is there (already set when it is)."""
         with self._lock:
@@ -78,16 +146,16 @@ class CurveStore:
             self._running[req] = threading.Event()
             return None
 
-    def abandon(self, req: CurveRequest) -> None:
+    def abandon(self, req: K) -> None:
         """Give up a claimed request without a result: the tabs waiting for it ask again."""
         with self._lock:
             done = self._running.pop(req, None)
         if done is not None:
             done.set()
 
-    def put(self, req: CurveRequest, res: ShiftTestResult | str) -> None:
+    def put(self, req: K, res: R | str) -> None:
         with self._lock:
-            self._results.put(req, res, _result_nbytes(res))
+            self._results.put(req, res, self._nbytes(res))
             done = self._running.pop(req, None)
         if done is not None:
             done.set()
@@ -154,7 +222,7 @@ class Closed(Exception):
     """Raised inside a closed worker's model: the work under way is not wanted any more."""
 
 
-class CurveWorker:
+class CurveWorker(Generic[K, R]):
     """Computes `shift_test` for the latest request in a background thread (own model copy).
 
     Its model stops working once the worker is closed (with its tab): every layer checks first,
@@ -165,9 +233,15 @@ class CurveWorker:
         self,
         model: torch.nn.Module,
         on_done: Callable[[], None],
-        store: CurveStore | None = None,
+        store: CurveStore[K, R] | None = None,
+        compute: Callable[[torch.nn.Module, K, np.ndarray, Roi, Method], R] | None = None,
+        what: str = "shift test",
     ):
+        """`compute(model, req, frame, roi, method)` does another job in the same way (the Trust
+        tab's checks, app.trust): its result, or its error as "`what` failed: ...", is stored."""
         self.model = copy.deepcopy(model).eval()
+        self._compute_fn = compute
+        self._what = what
 
         # A plain function, not a bound method: copies of this model (an export's Analyzer)
         # share it rather than deep-copying the worker.
@@ -181,22 +255,28 @@ class CurveWorker:
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._closed = False
-        self._pending: tuple[CurveRequest, np.ndarray, Roi, Method] | None = None
-        self.store = store or CurveStore()
+        self._pending: tuple[K, np.ndarray, Roi, Method] | None = None
+        self.store: CurveStore[K, R] = store or CurveStore()
         self.computed = 0  # requests this worker computed itself (the rest came from the store)
-        self._thread = threading.Thread(target=self._run, name="shift-curves", daemon=True)
+        name = what.replace(" ", "-")
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
-    def get(self, req: CurveRequest) -> ShiftTestResult | str | None:
+    def get(self, req: K) -> R | str | None:
         """The result (or an error message) for `req`, or None while it is being computed."""
         return self.store.get(req)
 
-    def request(self, req: CurveRequest, frame: np.ndarray, roi: Roi, method: Method) -> None:
+    def request(self, req: K, frame: np.ndarray, roi: Roi, method: Method) -> None:
         with self._lock:
             if self.store.get(req) is not None or (self._pending and self._pending[0] == req):
                 return
             self._pending = (req, frame, roi, method)
         self._wake.set()
+
+    def cancel(self) -> None:
+        """Drop the request still waiting, if any (not wanted now: its tab is hidden)."""
+        with self._lock:
+            self._pending = None
 
     def close(self) -> None:
         self._closed = True
@@ -235,27 +315,36 @@ class CurveWorker:
             self._compute(req, frame, roi, method)
             self._on_done()
 
-    def _compute(self, req: CurveRequest, frame: np.ndarray, roi: Roi, method: Method) -> None:
+    def _compute(self, req: K, frame: np.ndarray, roi: Roi, method: Method) -> None:
         """Run the test for `req` and store its result; a test cut short by `close` stores none
         (the tabs waiting for it are released and ask again)."""
         try:
-            res: ShiftTestResult | str = shift_test(
-                self.model,
-                frame,
-                roi,
-                shifts=DEFAULT_SHIFTS,
-                threshold=req.threshold,
-                dilation_px=req.dilation_px,
-                method=method,
-            )
+            res: Any
+            if self._compute_fn is not None:
+                res = self._compute_fn(self.model, req, frame, roi, method)
+            else:  # the shift test: its requests are CurveRequests
+                res = self._shift_test(req, frame, roi, method)  # type: ignore[arg-type]
         except Closed:
             self.store.abandon(req)
             return
         except BaseException as e:  # shown in the panel instead of the plot
             if not isinstance(e, Exception):
-                self.store.put(req, "shift test failed: interrupted")  # tabs waiting are released
+                self.store.put(req, f"{self._what} failed: interrupted")  # waiting tabs go on
                 raise
             traceback.print_exc()
-            res = f"shift test failed: {type(e).__name__}: {e}"
+            res = f"{self._what} failed: {type(e).__name__}: {e}"
         self.store.put(req, res)
         self.computed += 1
+
+    def _shift_test(
+        self, req: CurveRequest, frame: np.ndarray, roi: Roi, method: Method
+    ) -> ShiftTestResult:
+        return shift_test(
+            self.model,
+            frame,
+            roi,
+            shifts=req.shifts,
+            threshold=req.threshold,
+            dilation_px=req.dilation_px,
+            method=method,
+        )

@@ -13,6 +13,7 @@ import numpy as np
 
 from app.analysis import FrameAnalysis
 from app.catalog import RecordingInfo
+from app.evidence import shows_signed
 from pilotnet.model.roi import Roi
 from pilotnet.options import DEFAULT_METHOD, Method
 
@@ -24,6 +25,12 @@ class FrameKey(NamedTuple):
     frame: int
     method: Method
     roi: Roi
+    signed: bool = False  # the monitor shows signed evidence (a gradient method only)
+
+    def magnitude(self) -> FrameKey:
+        """The same frame as the magnitude mask shows it: what the shift test and the trust
+        checks depend on (they use the magnitude mask whichever overlay the monitor shows)."""
+        return self._replace(signed=False)
 
 
 class CameraKey(NamedTuple):
@@ -43,13 +50,15 @@ class ViewState:
     method: Method = DEFAULT_METHOD
     playing: bool = False
     fps: float = 10.0
-    class1_shift: int = 0  # network pixels
+    class1_shift: int = 0  # frame pixels
     class2_shift: int = 0
     whole_shift: int = 0
     auto_threshold: bool = True  # the library's default: Class 1 covers a fixed share of the ROI
     threshold: float = 0.5
-    dilation_px: int = 30
+    dilation_px: int = 30  # frame pixels; follows the ROI's width (`Controls.follow_roi_width`)
     layer_step: int = 5
+    signed: bool = False  # signed evidence instead of magnitude, for the gradient methods
+    trust_open: bool = False  # the Trust tab is open: its checks are computed
     roi_override: Roi | None = None  # the user's ROI for a log that carries none
 
 
@@ -61,12 +70,20 @@ class Rendered:
     layers: np.ndarray | None = None
     shift: np.ndarray | None = None
     shift_steering: float | None = None
+    trust: np.ndarray | None = None
+    trust_text: str = ""
     prediction: float | None = None
     analysis: FrameAnalysis | None = None
     key: FrameKey | None = None  # of `analysis`
     state: ViewState | None = None
     renders: int = 0
     error: str | None = None
+
+
+def view_key(s: ViewState, roi: Roi, frame: int | None = None) -> FrameKey:
+    """The key of what state `s` shows of `frame` (default: its own) under `roi`."""
+    index = s.frame if frame is None else frame
+    return FrameKey(s.recording, index, s.method, roi, shows_signed(s.method, s.signed))
 
 
 class TabState:

@@ -11,6 +11,8 @@ import viser
 
 from app import assets, monitor
 from app.catalog import RecordingInfo
+from app.evidence import SIGNED_METHODS
+from app.shiftview import frame_sizes
 from app.text import html_text, md_text
 from pilotnet.explain.shift import DEFAULT_CLASS1_SHARE
 from pilotnet.options import DEFAULT_METHOD, METHODS
@@ -24,7 +26,6 @@ FIGURE_LABELS = {
     "All of them (zip)": "all",
 }
 FIGURE_FORMATS = ("png", "svg", "pdf")
-SHIFT_RANGE = 40  # the shift sliders run from -SHIFT_RANGE to +SHIFT_RANGE network pixels
 JPEG_QUALITY = 85
 # Layout rules kept here beside the widgets they fit (static/style.css holds the looks).
 # GUI images are shown at their natural size, capped at the panel's width; capping their height
@@ -38,6 +39,7 @@ img[src^="blob:"] {{ max-height: calc(100vh - {MONITOR_MARGIN_PX}px); }}
 .pilotnet-table th {{ white-space: nowrap; }}
 p, li, code {{ overflow-wrap: anywhere; }}
 """
+SIGNED_LABEL = "Signed evidence (left / right)"
 SHIFT_SLIDERS = ("Class 1 shift", "Class 2 shift", "Whole-image shift")
 SHIFT_TAB = "Shift test"
 # Touching a shift slider brings the Shift test tab forward, where the shift shows (viser 1.1.1
@@ -72,6 +74,30 @@ SHIFT_TAB_JS = """(() => {
   document.addEventListener("keydown", onInput, true);
 })();""".replace("__SLIDERS__", json.dumps(SHIFT_SLIDERS)).replace("__TAB__", json.dumps(SHIFT_TAB))
 
+TRUST_TAB = "Trust"
+TRUST_OPEN_LABEL = "Trust checks on (while this tab is shown)"
+TRUST_IDLE = "Pause on a frame with this tab open: the checks are computed for it."
+# viser 1.1.1 tells the server nothing about which tab of a panel is shown: the page ticks the
+# Trust tab's own checkbox while that tab is selected and unticks it otherwise, so the checks run
+# only while someone looks at them.
+TRUST_TAB_JS = """(() => {
+  if (window.__pilotnetTrustTab) return;
+  window.__pilotnetTrustTab = true;
+  const sync = () => {
+    const tab = [...document.querySelectorAll('[role="tab"]')].find(
+      (t) => t.textContent.trim() === __TAB__);
+    const label = [...document.querySelectorAll("label")].find(
+      (l) => l.textContent.trim() === __LABEL__);
+    const box = label && document.getElementById(label.htmlFor);
+    if (!tab || !box) return;
+    const shown = tab.getAttribute("aria-selected") === "true";
+    if (box.checked !== shown) box.click();
+  };
+  setInterval(sync, 300);
+})();""".replace("__TAB__", json.dumps(TRUST_TAB)).replace(
+    "__LABEL__", json.dumps(TRUST_OPEN_LABEL)
+)
+
 
 class Widgets:
     """One tab's widgets, built in the order they appear; the callbacks live in `Controls`."""
@@ -89,6 +115,7 @@ class Widgets:
         gui.add_html(f"<style>{LAYOUT_CSS}</style>")
         gui.add_html(assets.script_html("slider_keys.js"))
         gui.add_html(assets.inline_script_html(SHIFT_TAB_JS))
+        gui.add_html(assets.inline_script_html(TRUST_TAB_JS))
         gui.add_html(
             f'<img src="{assets.logo_url()}" alt="PilotNet explorer" style="height:28px"/>'
         )
@@ -97,6 +124,13 @@ class Widgets:
             self._add_browsing(gui, catalog, first, n)
         with gui.add_folder("Saliency"):
             self.method = gui.add_dropdown("Method", METHODS, initial_value=DEFAULT_METHOD)
+            self.signed = gui.add_checkbox(
+                SIGNED_LABEL,
+                initial_value=False,
+                disabled=DEFAULT_METHOD not in SIGNED_METHODS,
+                hint="Gradient methods: what pushes the steering left (blue) and right (orange), "
+                "instead of the magnitude. VisualBackProp has no sign.",
+            )
         with gui.add_folder("Shift test"):
             self._add_shift_test(gui)
         with gui.add_folder("Layers"):
@@ -124,7 +158,9 @@ class Widgets:
         self.fps = gui.add_slider("Frame rate", min=1, max=30, step=1, initial_value=10)
 
     def _add_shift_test(self, gui) -> None:
-        r = SHIFT_RANGE
+        # Until the first frame says how wide the ROI is (`Controls.follow_roi_width`): the
+        # paper's sizes, for an ROI as wide as PilotNet's input.
+        r, dilation = frame_sizes(200)
         self.c1, self.c2, self.whole = (
             gui.add_slider(label, min=-r, max=r, step=1, initial_value=0) for label in SHIFT_SLIDERS
         )
@@ -135,7 +171,9 @@ class Widgets:
         self.threshold = gui.add_slider(
             "Threshold", min=0.01, max=0.99, step=0.01, initial_value=0.5, disabled=True
         )
-        self.dilation = gui.add_slider("Dilation (px)", min=0, max=60, step=1, initial_value=30)
+        self.dilation = gui.add_slider(
+            "Dilation (px)", min=0, max=60, step=1, initial_value=dilation
+        )
 
     def _add_roi(self, gui) -> None:
         self.roi_note = gui.add_markdown("")
@@ -177,6 +215,17 @@ class Widgets:
         with self.panel.add_tab(SHIFT_TAB, icon=viser.Icon.ARROWS_HORIZONTAL):
             self.shift = gui.add_image(
                 monitor.placeholder("computing ...", (monitor.WIDTH, 300)), format="jpeg"
+            )
+        with self.panel.add_tab(TRUST_TAB, icon=viser.Icon.SHIELD_CHECK):
+            self.trust_open = gui.add_checkbox(
+                TRUST_OPEN_LABEL,
+                initial_value=False,
+                hint="Ticked by the page while this tab is shown: the checks cost CPU.",
+            )
+            self.trust_text = gui.add_markdown(TRUST_IDLE)
+            self.trust = gui.add_image(
+                monitor.placeholder("open this tab to compute", (monitor.WIDTH, 300)),
+                format="png",
             )
         self.panel.dock_left()
         self.panel.set_width(monitor.WIDTH + 40)

@@ -13,11 +13,14 @@ from wire_helpers import wait_for
 from app import shiftview
 from app.session import ClientSession
 from app.shared import Shared
-from app.shiftview import CurveRequest, CurveWorker
+from app.shiftview import CurveRequest, CurveWorker, frame_sizes
 from app.state import FrameKey
 from pilotnet.model.roi import Roi
 
 N_FRAMES = 6
+# The test log's frames are 960 px wide and its ROI spans them: the shift sliders and the
+# dilation follow that width (the paper's +-40 and 30 px of its 200-pixel input).
+MAX_SHIFT, DILATION = frame_sizes(960)
 
 
 @pytest.fixture
@@ -46,10 +49,10 @@ def sent(session, wire, handle, value, field=None, expect=None):
 @pytest.mark.parametrize(
     "widget, field, value, expect",
     [
-        ("dilation", "dilation_px", 3000, 60),
+        ("dilation", "dilation_px", 3000, 2 * DILATION),
         ("dilation", "dilation_px", -5, 0),
-        ("c1", "class1_shift", -1000, -40),
-        ("whole", "whole_shift", 10**9, 40),
+        ("c1", "class1_shift", -1000, -MAX_SHIFT),
+        ("whole", "whole_shift", 10**9, MAX_SHIFT),
         ("step", "layer_step", 99, 5),
         ("fps", "fps", 0, 1.0),
         ("threshold", "threshold", 7.5, 0.99),
