@@ -187,8 +187,8 @@ def compose_trust(
     label = LABELS.get(method, method)
     rows = [
         draw_label(
-            f"Deletion and insertion (Petsiuk et al. 2018), {label}: good masks have a low "
-            "deletion area, a high insertion area",
+            f"Deletion and insertion (Petsiuk et al. 2018), {label}: low deletion and high "
+            "insertion areas are good",
             width,
         )
     ]
