@@ -20,8 +20,10 @@ from app.render import MonitorWorker, TimeText
 from app.shared import Shared
 from app.shiftview import CurveWorker
 from app.state import Rendered, TabState, ViewState
+from app.timeline_view import TimelineView
 from app.trust import TrustPanel, trust_worker
 from app.widgets import Widgets
+from pilotnet.model.steering import describe_model
 
 
 class ClientSession:
@@ -35,9 +37,23 @@ class ClientSession:
         self._told: set[tuple[str, str]] = set()
         self.frames = FrameSource(shared, self.warn_once)
         self.curves = CurveWorker(shared.model, self.tab.dirty.set, shared.curve_store)
+        levels = len(shared.level_names) or 5
+        self.tab.update(layer_step=levels)  # the whole build-up first
         self.widgets = Widgets(
-            client, shared.catalog, self.tab.snapshot().recording, shared.model_label
+            client,
+            shared.catalog,
+            self.tab.snapshot().recording,
+            shared.model_label,
+            levels,
+            describe_model(shared.model),
         )
+        if getattr(shared.model, "notes", ()):
+            client.add_notification(
+                "Model: assumptions made",
+                "The model file did not say everything; see Help for what was assumed.",
+                color="yellow",
+                with_close_button=True,
+            )
         self.controls = Controls(self.widgets, self.tab, self.frames.default_roi, self._on_play)
         self.downloads = Downloads(self.tab, self.widgets, self.rendered, self.curves)
         self.controls.wire()
@@ -69,6 +85,11 @@ class ClientSession:
             self.warn_once,
         )
 
+        self.timeline = TimelineView(
+            self.tab, self.widgets, shared.timelines, self.frames.roi_for, self.warn_once
+        )
+        self.timeline.wire()
+
     def _on_play(self) -> None:
         self.monitor.restart_clock()
 
@@ -88,6 +109,7 @@ class ClientSession:
     def start(self) -> None:
         self.monitor.start()
         self.panels.start()
+        self.timeline.start()
 
     def close(self) -> None:
         """Stop the workers and the work under way (shift test, export): the tab is gone."""

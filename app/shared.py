@@ -6,13 +6,16 @@ import dataclasses
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 
+from app.analysis import level_names
 from app.catalog import RecordingInfo, build_catalog
 from app.lrucache import LruCache
 from app.shiftview import CurveRequest, CurveStore
 from app.state import FrameKey
+from app.timeline import TimelineStore
 from app.trust import TrustResult, trust_store
 from pilotnet.explain.shift import ShiftTestResult
 
@@ -30,6 +33,8 @@ class Shared:
     catalog: tuple[RecordingInfo, ...]
     frame_cache: LruCache  # frames already read, analysed and composed, by `FrameKey`
     curve_store: CurveStore[CurveRequest, ShiftTestResult]  # shift-test curves, once for all tabs
+    timelines: TimelineStore  # the logs' timelines, read from analysis tables or computed
+    level_names: tuple[str, ...] = ()  # VisualBackProp's levels, lowest first: conv1, pool1, ...
     # The Trust tab's checks by frame, computed once for all tabs.
     trust_store: CurveStore[FrameKey, TrustResult] = dataclasses.field(default_factory=trust_store)
 
@@ -40,6 +45,7 @@ class Shared:
         model: torch.nn.Module,
         model_label: str = "",
         cache_mb: int = 512,
+        analysis: Sequence[str | os.PathLike] = (),
     ) -> Shared:
         """The catalog of `paths`, the model in eval mode and empty caches (`cache_mb` for frames)."""
         return cls(
@@ -48,4 +54,6 @@ class Shared:
             catalog=tuple(build_catalog(paths)),
             frame_cache=LruCache(cache_mb * 10**6),
             curve_store=CurveStore(),
+            timelines=TimelineStore(model, [Path(a) for a in analysis]),
+            level_names=level_names(model),
         )

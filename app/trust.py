@@ -27,7 +27,8 @@ from pilotnet.explain.fidelity import ResponseScore, response_score
 from pilotnet.explain.methods import LABELS
 from pilotnet.explain.sanity import RandomisationResult, cascading_randomisation
 from pilotnet.explain.shift import ShiftTestResult
-from pilotnet.model.preprocess import Roi, to_network_input
+from pilotnet.model.preprocess import Roi
+from pilotnet.model.steering import model_input
 from pilotnet.options import Method
 
 WIDTH = 960
@@ -64,7 +65,7 @@ def trust_checks(
 ) -> TrustResult:
     """Cascading randomisation of `method`'s mask, then deletion and insertion in the order of
     the trained model's mask (the randomisation's first mask: the same, not computed twice)."""
-    x = to_network_input(frame, roi)
+    x = model_input(model, frame, roi)
     rand = cascading_randomisation(model, x, method)
     return TrustResult(deletion_curves(model, x, rand.original), rand)
 

@@ -152,3 +152,14 @@ def test_closing_a_curve_worker_stops_its_shift_test_and_stores_no_result(monkey
     assert worker.join(timeout=5), "the worker ended"
     assert worker.store.get(req) is None, "an interrupted test leaves no result for other tabs"
     assert worker.store.claim(req) is None, "and the request can be computed again"
+
+
+def test_a_crafted_signed_evidence_on_a_method_without_a_sign_shows_the_magnitude(tab):
+    """viser casts a checkbox's value to bool ("yes" arrives as True): the state holds a bool, and
+    the disabled checkbox ticked for VisualBackProp changes nothing the monitor shows."""
+    session, wire = tab
+    renders = session.rendered.renders
+    sent(session, wire, session.widgets.signed, "yes", "signed", True)
+    assert session.snapshot().signed is True
+    wait_for(lambda: session.rendered.renders > renders, what="a render after the message")
+    assert session.rendered.key.method == "visualbackprop" and not session.rendered.key.signed
