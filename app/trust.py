@@ -230,7 +230,10 @@ def trust_markdown(
             f"deletion area {_fmt(c.deletion_area)} (random {_fmt(c.deletion_random_area)}), "
             f"insertion area {_fmt(c.insertion_area)} (random {_fmt(c.insertion_random_area)})"
         )
-        parts.append(f"randomised rank correlation {_fmt(r.after_all_conv)}")
+        flag = " (FLAGGED: the mask hardly changes)" if r.flagged else ""
+        parts.append(
+            f"rank correlation with every conv layer randomised {_fmt(r.after_all_conv)}{flag}"
+        )
     elif isinstance(res, str):
         parts.append(md_text(res))
     parts += [md_text(line) for line in fidelity_lines(shift)]

@@ -6,7 +6,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 from app_helpers import road_frames, sensitive_model
-from wire_helpers import wait_for
+from wire_helpers import close_and_join, wait_for
 
 from app import monitor
 from app.session import ClientSession
@@ -94,4 +94,4 @@ def test_sliders_and_dilation_follow_the_rois_pixel_width(tmp_path, viser_tab):
         assert w.c1.value == 32
         assert session.snapshot().dilation_px == 24
     finally:
-        session.close()
+        close_and_join(session)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from app_helpers import road_frames, sensitive_model, write_drive
-from wire_helpers import wait_for
+from wire_helpers import close_and_join, wait_for
 
 from app import draw, inputs
 from app.analysis import Analyzer
@@ -65,4 +65,4 @@ def test_the_monitor_shows_signed_evidence_for_a_gradient_method_only(tmp_path, 
         wait_for(lambda: session.rendered.key.method == "visualbackprop", what="back to VBP")
         assert not session.rendered.key.signed and w.signed.disabled
     finally:
-        session.close()
+        close_and_join(session)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 from app_helpers import road_frames, sensitive_model, write_drive
-from wire_helpers import wait_for
+from wire_helpers import close_and_join, wait_for
 
 import app.trust
 from app import shiftview
@@ -87,7 +87,7 @@ def test_the_checks_wait_for_the_tab_and_then_show_curves_strip_and_score(shared
         assert session.widgets.trust.image is not None
         assert session.rendered.trust.shape[1] == 960
     finally:
-        session.close()
+        close_and_join(session)
 
 
 def test_a_second_tab_reuses_the_checks_of_a_frame(shared, viser_tab, tmp_path):
@@ -97,14 +97,14 @@ def test_a_second_tab_reuses_the_checks_of_a_frame(shared, viser_tab, tmp_path):
         first.update(trust_open=True)
         wait_for(lambda: shared.trust_store.get(KEY) is not None, timeout=60, what="the checks")
     finally:
-        first.close()
+        close_and_join(first)
     second = started(shared, client)
     try:
         second.update(trust_open=True)
         wait_for(lambda: "deletion area" in second.rendered.trust_text, timeout=30)
         assert second.trust.computed == 0, "the frame's checks came from the shared store"
     finally:
-        second.close()
+        close_and_join(second)
 
 
 def test_the_monitor_does_not_wait_on_the_checks(shared, viser_tab, monkeypatch):
@@ -127,8 +127,7 @@ def test_the_monitor_does_not_wait_on_the_checks(shared, viser_tab, monkeypatch)
         assert time.monotonic() - t0 < 2.0, "the new frame was shown while the checks ran"
         assert time.monotonic() - running[0] < 4.0, "and before they ended"
     finally:
-        session.close()
-        assert session.trust.join(timeout=15), "the checks end with the tab"
+        close_and_join(session)
 
 
 def test_the_checks_use_the_methods_own_mask_and_match_the_library():

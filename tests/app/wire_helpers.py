@@ -71,3 +71,12 @@ def wait_for(pred, timeout: float = 30.0, what: str = "condition"):
             return value
         time.sleep(0.02)
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def close_and_join(session, timeout: float = 30.0) -> None:
+    """Close a tab and wait for its background workers (shift curves, trust checks) to end, so
+    that none is still inside OpenCV or torch when the test process exits."""
+    session.close()
+    for worker in (session.curves, getattr(session, "trust", None)):
+        if worker is not None:
+            assert worker.join(timeout), "a worker kept running after its tab closed"
