@@ -62,25 +62,26 @@ class Controls:
     def follow_roi_width(self, roi_width: int) -> None:
         """Set the shift sliders' range and the dilation for an ROI `roi_width` frame pixels wide,
         when that width changes (another recording or frame size, an ROI edit): the paper's +-40
-        and 30 px of its 200-pixel input, as fractions of the ROI (`shiftview.frame_sizes`)."""
+        and 30 px of its 200-pixel input, as fractions of the ROI (`shiftview.frame_sizes`).
+        A dilation set by hand or by a link (not the last default) is kept, within the range."""
         if roi_width == self._roi_width:
             return
+        last_default = frame_sizes(self._roi_width or 200)[1]  # the widgets' initial one first
         self._roi_width = roi_width
         r, dilation = frame_sizes(roi_width)
         s, w = self.tab.snapshot(), self.w
-        changes: dict[str, int] = {"dilation_px": dilation}
+        top = max(60, 2 * dilation)
+        if s.dilation_px != last_default:
+            dilation = min(s.dilation_px, top)
+        sliders = ((w.c1, "class1_shift"), (w.c2, "class2_shift"), (w.whole, "whole_shift"))
+        shifts = {f: int(np.clip(getattr(s, f), -r, r)) for _, f in sliders}
+        self.tab.update(dilation_px=dilation, **shifts)  # the state first: the widgets show it
         with self.quietly():
-            for h, field in (
-                (w.c1, "class1_shift"),
-                (w.c2, "class2_shift"),
-                (w.whole, "whole_shift"),
-            ):
-                changes[field] = int(np.clip(getattr(s, field), -r, r))
-                h.value = changes[field]  # first: inside both the old range and the new
+            for h, field in sliders:
+                h.value = shifts[field]  # first: inside both the old range and the new
                 h.min, h.max = -r, r
-            w.dilation.max = max(60, 2 * dilation)
+            w.dilation.max = top
             w.dilation.value = dilation
-        self.tab.update(**changes)
 
     def wire(self) -> None:
         w = self.w

@@ -12,9 +12,11 @@ import copy
 
 import viser
 
+from app.compare import CompareView
 from app.controls import Controls
 from app.downloads import Downloads
 from app.frames import FrameSource
+from app.link import LinkView
 from app.panels import PanelWorker
 from app.render import MonitorWorker, TimeText
 from app.shared import Shared
@@ -46,6 +48,7 @@ class ClientSession:
             shared.model_label,
             levels,
             describe_model(shared.model),
+            compare=shared.compare is not None,
         )
         if getattr(shared.model, "notes", ()):
             client.add_notification(
@@ -89,6 +92,12 @@ class ClientSession:
             self.tab, self.widgets, shared.timelines, self.frames.roi_for, self.warn_once
         )
         self.timeline.wire()
+        self.link = LinkView(self.tab, self.widgets, shared.model_label, self.warn_once)
+        self.link.wire()
+        self.compare: CompareView | None = None
+        if shared.compare is not None:
+            labels = (shared.model_label, shared.compare_label)
+            self.compare = CompareView(self.tab, self.widgets, shared.model, shared.compare, labels)
 
     def _on_play(self) -> None:
         self.monitor.restart_clock()
@@ -110,6 +119,9 @@ class ClientSession:
         self.monitor.start()
         self.panels.start()
         self.timeline.start()
+        self.link.start()
+        if self.compare is not None:
+            self.compare.start()
 
     def close(self) -> None:
         """Stop the workers and the work under way (shift test, export): the tab is gone."""

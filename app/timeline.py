@@ -11,10 +11,12 @@ Bookmarks are kept beside the log (`<log>.bookmarks.json`), never inside it.
 
 from __future__ import annotations
 
+import atexit
 import copy
 import json
 import threading
 import time
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -97,14 +99,30 @@ class TimelineKey:
     roi: Roi
 
 
+_STORES: weakref.WeakSet[TimelineStore] = weakref.WeakSet()
+
+
+@atexit.register
+def _stop_all() -> None:
+    """Stop and join every store's thread before the interpreter goes: a thread still inside
+    torch at exit aborts the process ("terminate called without an active exception")."""
+    for store in list(_STORES):
+        store.close(wait=5.0)
+
+
 class TimelineStore:
     """Timelines of the server's logs, shared by every tab: read from tables or computed.
 
     One background thread computes the logs asked for, in turn, with its own copy of the model.
     """
 
-    def __init__(self, model: torch.nn.Module, folders: Sequence[Path] = ()):
-        self._model = model
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        folders: Sequence[Path] = (),
+        compare: torch.nn.Module | None = None,
+    ):
+        self._model, self._compare = model, compare
         self.folders = tuple(Path(f) for f in folders)
         self._data: dict[TimelineKey, TimelineData | str] = {}  # str: why there is none
         self._progress: dict[TimelineKey, float] = {}
@@ -114,6 +132,7 @@ class TimelineStore:
         self.changed = threading.Condition(self._lock)  # notified on progress and on results
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        _STORES.add(self)
 
     def get(self, key: TimelineKey, info: RecordingInfo) -> TimelineData | str | None:
         """The timeline for `key` (or why there is none); None while it is being computed."""
@@ -151,6 +170,7 @@ class TimelineStore:
         from pilotnet.logs.reader import open_recording
 
         model = copy.deepcopy(self._model).eval()
+        compare = copy.deepcopy(self._compare).eval() if self._compare is not None else None
         while not self._stop.is_set():
             with self._lock:
                 job = self._queue.pop(0) if self._queue else None
@@ -162,7 +182,7 @@ class TimelineStore:
             data: TimelineData | str | None
             try:
                 with open_recording(info.path) as rec:
-                    data = self._compute(model, rec, key)
+                    data = self._compute(model, rec, key, compare)
             except PilotNetError as e:
                 data = str(e)
             if data is None:
@@ -171,7 +191,7 @@ class TimelineStore:
                 self._data[key] = data
                 self.changed.notify_all()
 
-    def _compute(self, model, rec, key: TimelineKey) -> TimelineData | None:
+    def _compute(self, model, rec, key: TimelineKey, compare=None) -> TimelineData | None:
         def progress(f: float) -> None:
             with self.changed:
                 self._progress[key] = f
@@ -182,11 +202,16 @@ class TimelineStore:
 
         started = [time.monotonic()]
         frames = sample_frames(len(rec))
-        return compute_timeline(rec, model, key.roi, frames, progress, self._stop.is_set)
+        return compute_timeline(
+            rec, model, key.roi, frames, progress, self._stop.is_set, compare=compare
+        )
 
-    def close(self) -> None:
+    def close(self, wait: float = 0.0) -> None:
+        """Stop computing; `wait` seconds at most for the thread to finish its batch."""
         self._stop.set()
         self._wake.set()
+        if wait and self._thread is not None:
+            self._thread.join(wait)
 
 
 def _points(x: np.ndarray, y: np.ndarray, lo: float, hi: float, top: float, h: float) -> str:
@@ -209,7 +234,9 @@ def timeline_svg(data: TimelineData, measure: str | None) -> str:
     """The timeline as an SVG: model (orange) and driver (blue) 1/r, the measure (grey) below."""
     total = max(2, data.total)
     x = data.frames / (total - 1) * WIDTH
-    lo, hi = _range(data.model, data.driver)
+    lo, hi = _range(
+        data.model, data.driver, *[v for k, v in data.measures.items() if k == "compare_model"]
+    )
     m = max(abs(lo), abs(hi))
     parts = [
         f'<rect x="0" y="0" width="{WIDTH}" height="{HEIGHT}" fill="#1e1e22"/>',
@@ -219,6 +246,11 @@ def timeline_svg(data: TimelineData, measure: str | None) -> str:
         f'<polyline fill="none" stroke="#ffa500" stroke-width="1" '
         f'points="{_points(x, data.model, -m, m, 2, STEER_H - 4)}"/>',
     ]
+    if "compare_model" in data.measures:  # the second model, purple
+        parts.append(
+            f'<polyline fill="none" stroke="#c080ff" stroke-width="1" '
+            f'points="{_points(x, data.measures["compare_model"], -m, m, 2, STEER_H - 4)}"/>'
+        )
     if measure and measure in data.measures:
         values = data.measures[measure]
         mlo, mhi = _range(values)
@@ -241,8 +273,10 @@ def timeline_caption(data: TimelineData, measure: str | None) -> str:
     """What the timeline shows, for the line under it (the source names a file: escaped)."""
     what = MEASURES[measure][0] if measure in MEASURES else "no measure"
     return (
-        f"<small><span style='color:#ffa500'>model</span> and "
-        f"<span style='color:#3c8cff'>driver</span> 1/r; grey: {what}; {html_text(data.source)}. "
+        "<small><span style='color:#ffa500'>model</span> and "
+        "<span style='color:#3c8cff'>driver</span>"
+        + (" and <span style='color:#c080ff'>B</span>" if "compare_model" in data.measures else "")
+        + f" 1/r; grey: {what}; {html_text(data.source)}. "
         f"Click or drag to move to a frame.</small>"
     )
 

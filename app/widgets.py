@@ -12,6 +12,7 @@ import viser
 from app import assets, monitor
 from app.catalog import RecordingInfo
 from app.evidence import SIGNED_METHODS
+from app.link import LINK_FIELD, LINK_JS
 from app.shiftview import frame_sizes
 from app.text import html_text, md_text
 from app.timeline import TIMELINE_JS
@@ -113,6 +114,7 @@ class Widgets:
         model_label: str = "",
         levels: int = 5,
         model_lines: Sequence[str] = (),
+        compare: bool = False,
     ):
         self.client = client
         gui = self.gui = client.gui
@@ -121,6 +123,7 @@ class Widgets:
         gui.add_html(assets.script_html("slider_keys.js"))
         gui.add_html(assets.inline_script_html(SHIFT_TAB_JS))
         gui.add_html(assets.inline_script_html(TIMELINE_JS))
+        gui.add_html(assets.inline_script_html(LINK_JS))
         gui.add_html(assets.inline_script_html(TRUST_TAB_JS))
         gui.add_html(
             f'<img src="{assets.logo_url()}" alt="PilotNet explorer" style="height:28px"/>'
@@ -157,7 +160,7 @@ class Widgets:
                 gui.add_markdown(f"Model: <code>{md_text(model_label)}</code>")
             for line in model_lines:  # from the model's file and card: escaped
                 gui.add_markdown(md_text(line))
-        self._add_views(gui)
+        self._add_views(gui, compare)
 
     def _add_browsing(self, gui, catalog: Sequence[RecordingInfo], first: int, n: int) -> None:
         options = [i.label() for i in catalog] or ["(no recordings)"]
@@ -209,6 +212,8 @@ class Widgets:
         self.roi_save = gui.add_button("Save ROI next to the log")
 
     def _add_export(self, gui, n: int) -> None:
+        self.link_out = gui.add_html("")
+        self.link_in = gui.add_text(LINK_FIELD, initial_value="")  # hidden by LINK_JS
         self.export = gui.add_button("Export figure", icon=viser.Icon.PHOTO)
         self.fig_kind = gui.add_dropdown(
             "Paper figure", tuple(FIGURE_LABELS), initial_value=next(iter(FIGURE_LABELS))
@@ -223,8 +228,8 @@ class Widgets:
         self.progress = gui.add_progress_bar(0.0, visible=False)
         self.cancel = gui.add_button("Cancel export", icon=viser.Icon.PLAYER_STOP, visible=False)
 
-    def _add_views(self, gui) -> None:
-        """The wide panel with the monitor, layers and shift-test images."""
+    def _add_views(self, gui, compare: bool = False) -> None:
+        """The wide panel with the monitor, layers and shift-test images (and the comparison)."""
         self.panel = gui.add_panel()
         with self.panel.add_tab("Monitor", icon=viser.Icon.DEVICE_DESKTOP):
             blank = monitor.placeholder("loading ...", (monitor.WIDTH, 540))
@@ -237,6 +242,11 @@ class Widgets:
             self.shift = gui.add_image(
                 monitor.placeholder("computing ...", (monitor.WIDTH, 300)), format="jpeg"
             )
+        if compare:
+            with self.panel.add_tab("Compare", icon=viser.Icon.ARROWS_LEFT_RIGHT):
+                self.compare = gui.add_image(
+                    monitor.placeholder("pause to compare", (monitor.WIDTH, 300)), format="jpeg"
+                )
         with self.panel.add_tab(TRUST_TAB, icon=viser.Icon.SHIELD_CHECK):
             self.trust_open = gui.add_checkbox(
                 TRUST_OPEN_LABEL,

@@ -92,6 +92,10 @@ def test_sliders_and_dilation_follow_the_rois_pixel_width(tmp_path, viser_tab):
         wait_for(lambda: w.c1.max == 32, what="the sliders to follow the narrower ROI")
         assert session.snapshot().class1_shift == 32, "a shift beyond the range is clamped"
         assert w.c1.value == 32
-        assert session.snapshot().dilation_px == 24
+        assert session.snapshot().dilation_px == 24, "the default dilation follows"
+        session.update(dilation_px=20)  # by hand (or from a link): kept from now on
+        session.update(roi_override=Roi(0.0, 0.45, 1.0, 0.5))
+        wait_for(lambda: w.c1.max == 64, what="the sliders to follow the wider ROI")
+        assert session.snapshot().dilation_px == 20 and w.dilation.value == 20
     finally:
         close_and_join(session)
