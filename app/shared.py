@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import threading
 from collections.abc import Sequence
@@ -13,8 +14,11 @@ import torch
 from app.analysis import level_names
 from app.catalog import RecordingInfo, build_catalog, describe
 from app.lrucache import LruCache
-from app.shiftview import CurveStore
+from app.shiftview import CurveRequest, CurveStore
+from app.state import FrameKey
 from app.timeline import TimelineStore
+from app.trust import TrustResult, trust_store
+from pilotnet.explain.shift import ShiftTestResult
 
 
 @dataclass(frozen=True)
@@ -29,12 +33,14 @@ class Shared:
     model_label: str
     catalog: tuple[RecordingInfo, ...]
     frame_cache: LruCache  # frames already read, analysed and composed, by `FrameKey`
-    curve_store: CurveStore  # shift-test curves, computed once for all tabs
+    curve_store: CurveStore[CurveRequest, ShiftTestResult]  # shift-test curves, once for all tabs
     timelines: TimelineStore  # the logs' timelines, read from analysis tables or computed
     level_names: tuple[str, ...] = ()  # VisualBackProp's levels, lowest first: conv1, pool1, ...
     compare: torch.nn.Module | None = None  # `serve --compare`: a second model, side by side
     compare_label: str = ""
     record_dir: Path | None = None  # where live drives are recorded (None: not at all)
+    # The Trust tab's checks by frame, computed once for all tabs.
+    trust_store: CurveStore[FrameKey, TrustResult] = dataclasses.field(default_factory=trust_store)
 
     @classmethod
     def build(
