@@ -50,18 +50,9 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 CHROMIUM = "/usr/bin/chromium"
-ARGS = [
-    "--disable-background-timer-throttling",
-    "--disable-renderer-backgrounding",
-    "--disable-backgrounding-occluded-windows",
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
+from browser_helpers import UNTHROTTLED_ARGS  # noqa: E402 (tests/ is on the path now)
+
+ARGS = UNTHROTTLED_ARGS
 VIEWPORT = {"width": 1600, "height": 1000}
 SETTLE_S = 3.0  # after a page has loaded, before it is measured
 

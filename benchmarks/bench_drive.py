@@ -32,20 +32,12 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
 
 CHROMIUM = "/usr/bin/chromium"
-ARGS = [
-    "--disable-background-timer-throttling",
-    "--disable-renderer-backgrounding",
-    "--disable-backgrounding-occluded-windows",
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
+from browser_helpers import UNTHROTTLED_ARGS  # noqa: E402 (tests/ is on the path now)
+
+ARGS = UNTHROTTLED_ARGS
 # Every new GUI image (a new blob: URL on an <img>), timed in the page.
 OBSERVE_JS = """() => {
   window.__img = {times: [], seen: new Set()};

@@ -15,19 +15,13 @@ import cv2
 import numpy as np
 import pytest
 from app_helpers import sensitive_model, write_drive
+from browser_helpers import CHROMIUM, CHROMIUM_ARGS, wait_for
 
 from app.scene import CAMERA_POSITION
 
-CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
 ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
+    *CHROMIUM_ARGS,
     # A foreign site for the Origin test, served on this machine (a public address would be
     # Chromium's to block before the server could refuse it).
     "--host-resolver-rules=MAP evil.example.com 127.0.0.1",
@@ -40,17 +34,6 @@ pytestmark = [
         not CHROMIUM.exists(), reason="Chromium is missing: apt-get install -y chromium"
     ),
 ]
-
-
-def wait_for(pred, timeout: float = 30.0, what: str = "condition"):
-    """Poll `pred` until it returns something truthy; fail with `what` after `timeout` seconds."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = pred()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 @pytest.fixture(scope="module")

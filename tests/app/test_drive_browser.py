@@ -4,22 +4,13 @@ while the distance counter grows (Playwright, Debian's headless Chromium, a real
 from __future__ import annotations
 
 import re
-import time
-from pathlib import Path
 
 import pytest
 from app_helpers import sensitive_model, write_drive
+from browser_helpers import CHROMIUM, CHROMIUM_ARGS
+from browser_helpers import wait_for as browser_wait_for
 
-CHROMIUM = Path("/usr/bin/chromium")
-ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
+ARGS = CHROMIUM_ARGS
 
 playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
 pytestmark = [
@@ -31,13 +22,7 @@ pytestmark = [
 
 
 def wait_for(pred, timeout: float = 60.0, what: str = "condition"):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = pred()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+    return browser_wait_for(pred, timeout, what)
 
 
 @pytest.fixture(scope="module")
