@@ -91,7 +91,8 @@ class Downloads:
             target.add_notification("Nothing exported", "Unknown figure or format.", color="red")
             return
         threshold = None if s.auto_threshold else s.threshold
-        res = self.curves.get(curve_request(key, a, threshold, s.dilation_px))
+        req = curve_request(key, a, threshold, s.dilation_px)
+        res = self.curves.get(req)
         note = target.add_notification(
             "Exporting", f"{kind} as {fmt} ...", loading=True, with_close_button=False
         )
@@ -103,6 +104,12 @@ class Downloads:
                 a,
                 res if not isinstance(res, str) else None,
                 shift=s.class1_shift,
+                # Not ready yet: computed here with the sizes the tab's curves use.
+                shift_kwargs={
+                    "shifts": req.shifts,
+                    "threshold": req.threshold,
+                    "dilation_px": req.dilation_px,
+                },
             )
         except Exception as e:
             note.remove()

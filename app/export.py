@@ -345,11 +345,13 @@ def figure_bytes(
     a: FrameAnalysis,
     shift_result=None,
     shift: int | None = None,
+    shift_kwargs: dict | None = None,
 ) -> tuple[bytes, str]:
     """One paper figure of the analysed frame as file bytes, with its extension.
 
     kind: one of FIGURE_KINDS ("all" gives a zip of the four figures and the CSV). The shift test
-    is run when no `shift_result` is passed; `shift` is the Class 1 shift the ROI panels show.
+    is run when no `shift_result` is passed, with `shift_kwargs` (the tab's shifts, threshold and
+    dilation, as its curves use them); `shift` is the Class 1 shift the ROI panels show.
     """
     from pilotnet.explain import figures
     from pilotnet.explain.shift import shift_test
@@ -362,7 +364,7 @@ def figure_bytes(
         )
     needs_shift = kind in ("roi_panels", "steering_vs_shift", "shift_csv", "all")
     if needs_shift and shift_result is None:
-        shift_result = shift_test(model, a.frame, a.roi, method=a.method)
+        shift_result = shift_test(model, a.frame, a.roi, method=a.method, **(shift_kwargs or {}))
 
     def fig_bytes(k: str) -> bytes:
         if k == "mask_creation":

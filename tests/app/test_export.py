@@ -247,3 +247,13 @@ def test_the_analysed_log_carries_the_users_bookmarks_at_their_frames(model, tmp
         assert export.BOOKMARK_TOPIC in rec.topics
         at = [rec.message_at(export.BOOKMARK_TOPIC, i, tolerance_s=0.0) for i in range(5)]
         assert [m and m["frame"] for m in at] == [None, 1, None, None, 4]
+
+
+def test_a_figure_made_before_the_curves_uses_the_tabs_shifts_and_dilation(model):
+    from app_helpers import road_frames
+
+    a = Analyzer(model).analyse(road_frames(1)[0], Roi(), "visualbackprop")
+    kwargs = {"shifts": np.array([-6, 0, 6]), "threshold": None, "dilation_px": 7}
+    text, _ = export.figure_bytes("shift_csv", "png", model, a, shift_kwargs=kwargs)
+    rows = text.decode().strip().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["-6", "0", "6"]
