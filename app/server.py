@@ -40,7 +40,7 @@ class Explorer:
     ):
         """`token`: required in every websocket's URL; None makes one up when `host` is not
         loopback (the server is then reachable from the network), and requires none otherwise.
-        `analysis`: folders holding `pilotnet analyse` tables (`<log name>.parquet`); a table
+        `analysis`: folders holding `pilotnet analyse` tables (`<log stem>.parquet`); a table
         beside its log is found without it. `compare`: a second model, shown beside the first.
         `record_dir`: the folder live drives are recorded into (listed with the recordings)."""
         self.shared = Shared.build(

@@ -1,6 +1,6 @@
 """The analysis table in Apache Parquet: its columns, the part files a run commits, the final file.
 
-One file per log, `OUT/<log name>.parquet`, one row per analysed frame; the log, the models and
+One file per log, `OUT/<log stem>.parquet`, one row per analysed frame; the log, the models and
 the settings are JSON in the file's metadata under `pilotnet.analysis` (`read_metadata`). While a
 run is under way each finished part is its own file in `OUT/<log name>.parts/`, written to a
 temporary name and renamed; when every part is there they are joined into the final file (one row

@@ -52,9 +52,10 @@ class TimelineData:
 
 
 def table_beside(log: Path, folders: Sequence[Path] = ()) -> Path | None:
-    """The analysis table of `log`: `<log name>.parquet` in one of `folders`, else beside it."""
+    """The analysis table of `log`, as `pilotnet analyse` names it (`<log stem>.parquet`), in one
+    of `folders`, else beside the log."""
     for folder in (*folders, log.parent):
-        candidate = Path(folder) / f"{log.name}.parquet"
+        candidate = Path(folder) / f"{log.stem}.parquet"
         if candidate.is_file():
             return candidate
     return None

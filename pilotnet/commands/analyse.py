@@ -4,7 +4,7 @@ For every frame (or every N-th) of each log: the model's output and the driver's
 1/r in 1/m), their difference, the VisualBackProp mask's centroid, spread and share of mass in a
 3x3 grid over the ROI, its stability against the previous analysed frame, and with --deletion the
 deletion and insertion areas; with --compare the same for a second model and how the two masks
-differ. One table per log, OUT/<log name>.parquet, one row per frame, the log, models and
+differ. One table per log, OUT/<log stem>.parquet, one row per frame, the log, models and
 settings in its metadata (pandas, polars and DuckDB read it).
 
 An interrupted run resumes: run the same command again and the parts it finished are kept. A

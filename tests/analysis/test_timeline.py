@@ -101,9 +101,9 @@ def test_an_analysis_table_beside_the_log_is_read_in_frame_order(tmp_path):
             "stability": [0.5, float("nan"), 0.9],
         }
     )
-    pq.write_table(table, tmp_path / "d.mcap.parquet")
+    pq.write_table(table, tmp_path / "d.parquet")
     path = table_beside(log)
-    assert path == tmp_path / "d.mcap.parquet"
+    assert path == tmp_path / "d.parquet"
     data = from_table(path, 3)
     assert list(data.frames) == [0, 1, 2] and list(data.model) == [0.1, 0.2, 0.3]
     assert data.measures["stability"][2] == 0.5
@@ -132,3 +132,26 @@ def test_events_never_overlap_and_each_is_shown_at_its_peak():
         inside = (frames >= e.first) & (frames <= e.last)
         assert e.value == values[inside].max() and e.first <= e.frame <= e.last
     assert [e.value for e in events] == sorted((e.value for e in events), reverse=True)
+
+
+def test_the_timeline_reads_what_pilotnet_analyse_wrote_with_a_second_model(tmp_path, logs, models):
+    """The two halves meet: a table `analyse --compare` wrote is the explorer's timeline."""
+    import pyarrow.parquet as pq
+
+    from pilotnet.analysis import Settings, open_job
+    from pilotnet.analysis import analyse as run
+
+    log = logs[0]
+    job, m = open_job([log], str(models[0]), str(models[1]), Settings(part_frames=7, batch_size=3))
+    [outcome] = run(job, m, tmp_path, workers=0)
+    table = pq.read_table(outcome.table)
+    assert table_beside(log, [tmp_path]) == outcome.table
+    with open_recording(log) as rec:
+        total = len(rec)
+    data = from_table(outcome.table, total)
+    np.testing.assert_array_equal(data.frames, np.arange(total))
+    np.testing.assert_array_equal(data.model, table.column("steering_model").to_numpy())
+    assert {"stability", "centroid_x", "compare_model", "models_output_difference"} <= set(
+        data.measures
+    )
+    assert data.available()[:3] == ["abs_error", "stability", "centroid_x"]
