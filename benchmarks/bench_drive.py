@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 CHROMIUM = "/usr/bin/chromium"
-from browser_helpers import UNTHROTTLED_ARGS  # noqa: E402 (tests/ is on the path now)
+from browser_helpers import UNTHROTTLED_ARGS, wait_for  # noqa: E402 (tests/ is on the path now)
 
 ARGS = UNTHROTTLED_ARGS
 # Every new GUI image (a new blob: URL on an <img>), timed in the page.
@@ -161,13 +161,7 @@ def in_browser(model, setup, seconds: float) -> tuple[dict, dict]:
 
 
 def _wait(pred, timeout: float = 120.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.05)
-    raise RuntimeError("timed out")
+    return wait_for(pred, timeout)
 
 
 def main() -> int:

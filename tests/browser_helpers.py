@@ -29,12 +29,13 @@ UNTHROTTLED_ARGS = [
 ]
 
 
-def wait_for(pred, timeout: float = 30.0, what: str = "condition"):
-    """Poll `pred` until it returns something truthy; fail with `what` after `timeout` seconds."""
+def wait_for(pred, timeout: float = 30.0, what: str = "condition", every: float = 0.05):
+    """Poll `pred` every `every` seconds until it returns something truthy; fail with `what`
+    after `timeout` seconds."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         value = pred()
         if value:
             return value
-        time.sleep(0.05)
+        time.sleep(every)
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")

@@ -4,8 +4,8 @@ built and sent crafted messages without a browser."""
 from __future__ import annotations
 
 import threading
-import time
 
+import browser_helpers
 import msgspec
 import viser
 from viser import _messages
@@ -63,14 +63,8 @@ class WireClient:
 
 
 def wait_for(pred, timeout: float = 30.0, what: str = "condition"):
-    """Poll `pred` until it returns something truthy; fail with `what` after `timeout` seconds."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = pred()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+    """Poll `pred` (every 20 ms: no browser between) until it is truthy, or fail naming `what`."""
+    return browser_helpers.wait_for(pred, timeout, what, every=0.02)
 
 
 def close_and_join(session, timeout: float = 30.0) -> None:
