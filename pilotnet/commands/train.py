@@ -59,10 +59,11 @@ def register(subparsers) -> None:
     p.add_argument(
         "--dagger-worlds",
         type=int_range(0, 300),
-        default=0,
+        default=None,
         help="with --ship: DAgger; after --dagger-after steps the model drives N more training "
-        "worlds (seeds 200..) in closed loop, and the frames it sees join the training set, "
-        "labelled with the return to the lane centre from where it drove (default 0: off)",
+        "worlds (seeds 200.., the unmarked scenarios in turn) in closed loop, and the frames it "
+        "sees join the training set, labelled with the return to the lane centre from where it "
+        "drove (default: the shipped recipe's 24; 0 turns it off)",
     )
     p.add_argument(
         "--dagger-after",
@@ -216,7 +217,7 @@ def run(args: argparse.Namespace) -> int:
         return _ship(args)
     if args.replace_shipped:
         raise PilotNetError("--replace-shipped goes with --ship")
-    if args.dagger_worlds or args.dagger_after is not None:
+    if args.dagger_worlds is not None or args.dagger_after is not None:
         raise PilotNetError("--dagger-worlds and --dagger-after go with --ship")
     if not args.recordings:
         raise PilotNetError("no recordings given (or pass --ship to rebuild the shipped model)")
@@ -290,12 +291,12 @@ def _ship(args: argparse.Namespace) -> int:
     out = args.out or Path("runs/ship")
     check_output_folder(out)
     recipe = ShipRecipe()
-    if args.dagger_worlds:
+    if args.dagger_worlds is not None:
         recipe = replace(recipe, dagger_worlds=args.dagger_worlds)
-        if args.dagger_after is not None:
-            recipe = replace(recipe, dagger_after_steps=args.dagger_after)
-    elif args.dagger_after is not None:
-        raise PilotNetError("--dagger-after goes with --dagger-worlds N")
+    if args.dagger_after is not None:
+        if not recipe.dagger_worlds:
+            raise PilotNetError("--dagger-after goes with DAgger (--dagger-worlds 0 turns it off)")
+        recipe = replace(recipe, dagger_after_steps=args.dagger_after)
     rebuild_shipped(
         out=out,
         steps=args.steps,

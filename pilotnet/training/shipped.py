@@ -66,13 +66,21 @@ class ShipRecipe:
     # with room (VisualBackProp shift test 0.88 / 0.10, against 0.73 / 0.27 without a penalty).
     # The table: pilotnet/weights/README.md.
     activation_l1: float = 0.2
-    # DAgger (off by default): after `dagger_after_steps` steps, the half-trained model drives
-    # `dagger_worlds` more training worlds (seeds 200.., scenarios in turn) in closed loop, and
-    # every `dagger_every`-th frame it sees joins the training set, labelled with the driver's
-    # return to the lane centre from the state it drove into; training then goes on to `steps`.
-    dagger_worlds: int = 0
+    # DAgger: after `dagger_after_steps` steps, the half-trained model drives `dagger_worlds`
+    # more training worlds (seeds 200.., `dagger_scenarios` in turn) in closed loop, and every
+    # `dagger_every`-th frame it sees joins the training set, labelled with the driver's return
+    # to the lane centre from the state it drove into; training then goes on to `steps`. The
+    # scenarios are the unmarked ones, where a random draw of roads found the model drifting
+    # (pilotnet/weights/README.md): nothing but the edges says where the lane is there.
+    dagger_worlds: int = 24
     dagger_after_steps: int = 3000
-    dagger_every: int = 4
+    dagger_every: int = 2
+    dagger_scenarios: tuple[str, ...] = (
+        "no-markings-parked-cars",
+        "construction-roadside",
+        "mixed-random",
+        "grass-edge",
+    )
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -240,16 +248,21 @@ def check_dagger(r: ShipRecipe) -> None:
         )
     if r.dagger_every < 1:
         raise PilotNetError(f"DAgger: every {r.dagger_every}-th frame, expected >= 1")
+    from pilotnet.sim.scenarios import SCENARIOS
+
+    unknown = [s for s in r.dagger_scenarios if s not in SCENARIOS]
+    if unknown or not r.dagger_scenarios:
+        raise PilotNetError(
+            f"DAgger scenarios: {', '.join(unknown) or 'none given'}; known: {', '.join(SCENARIOS)}"
+        )
 
 
 def _dagger_jobs(r: ShipRecipe) -> list[tuple]:
     """One job per DAgger world: (scenario, seed, every, road_m, width, height, after)."""
-    from pilotnet.training.simdrives import TRAIN_SCENARIOS
-
-    n = len(TRAIN_SCENARIOS)
+    names = r.dagger_scenarios
     return [
         (
-            TRAIN_SCENARIOS[k % n],
+            names[k % len(names)],
             DAGGER_SEED_OFFSET + k,
             r.dagger_every,
             r.road_m,
@@ -394,7 +407,8 @@ def _provenance(r: ShipRecipe) -> dict:
         **(
             {
                 "dagger_worlds": f"seeds {DAGGER_SEED_OFFSET}..{DAGGER_SEED_OFFSET + r.dagger_worlds - 1}"
-                f", driven by the model after {r.dagger_after_steps} steps"
+                f" ({', '.join(r.dagger_scenarios)} in turn), driven by the model after "
+                f"{r.dagger_after_steps} steps"
             }
             if r.dagger_worlds > 0
             else {}

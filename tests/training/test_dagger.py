@@ -63,6 +63,8 @@ def test_a_model_on_the_centre_of_a_straight_road_is_labelled_straight():
         (dict(dagger_worlds=301), "expected 1 to 300"),
         (dict(dagger_worlds=2, dagger_after_steps=150), "expected 1 to 149"),
         (dict(dagger_worlds=2, dagger_after_steps=100, dagger_every=0), "expected >= 1"),
+        (dict(dagger_worlds=2, dagger_after_steps=100, dagger_scenarios=("moon",)), "moon; known"),
+        (dict(dagger_worlds=2, dagger_after_steps=100, dagger_scenarios=()), "none given"),
     ],
 )
 def test_dagger_settings_that_cannot_run_are_refused_at_once(change, text):
@@ -88,8 +90,10 @@ def test_a_small_rebuild_with_dagger_adds_the_driven_frames_and_trains_to_the_en
     prov = load_checkpoint(path).provenance
     (cached,) = (tmp_path / "run" / "worlds").glob("driven-*.npz")
     driven = len(load_world_cache(cached))
-    # 125 m at 11 m/s is about 114 frames, every 5th kept; 2 worlds x 10 frames x 2 views before
-    assert 20 <= driven <= 25 and prov["train_samples"] == 40 + driven
+    # The first DAgger scenario, no-markings-parked-cars, drives at 9 m/s: 125 m is about 139
+    # frames, every 5th kept; 2 worlds x 10 frames x 2 views before
+    assert 25 <= driven <= 30 and prov["train_samples"] == 40 + driven
+    assert "no-markings-parked-cars" in prov["dagger_worlds"]
     assert "seeds 200..200" in prov["dagger_worlds"] and "dagger_seconds" in prov
     assert not shipped.exists()
 

@@ -32,6 +32,7 @@ SMALL = ShipRecipe(
     road_m=300.0,
     steps=150,
     batch_size=32,
+    dagger_worlds=0,  # the bounds below were measured without DAgger
 )
 SPREAD_MARGIN = 0.1  # of the range's ends, each side
 VAL_MAE = (0.01288, 0.01339)  # 1/m, the seeds' range

@@ -19,6 +19,7 @@ TINY = shipped.ShipRecipe(
     val_worlds=1,
     val_frames_per_world=2,
     road_m=200.0,
+    dagger_worlds=0,
 )
 
 
