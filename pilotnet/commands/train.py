@@ -63,7 +63,7 @@ def register(subparsers) -> None:
         help="with --ship: DAgger; after --dagger-after steps the model drives N more training "
         "worlds (seeds 200.., the unmarked scenarios in turn) in closed loop, and the frames it "
         "sees join the training set, labelled with the return to the lane centre from where it "
-        "drove (default: the shipped recipe's 24; 0 turns it off)",
+        "drove (default 0: off, as in the shipped recipe)",
     )
     p.add_argument(
         "--dagger-after",
@@ -295,7 +295,7 @@ def _ship(args: argparse.Namespace) -> int:
         recipe = replace(recipe, dagger_worlds=args.dagger_worlds)
     if args.dagger_after is not None:
         if not recipe.dagger_worlds:
-            raise PilotNetError("--dagger-after goes with DAgger (--dagger-worlds 0 turns it off)")
+            raise PilotNetError("--dagger-after goes with --dagger-worlds N")
         recipe = replace(recipe, dagger_after_steps=args.dagger_after)
     rebuild_shipped(
         out=out,

@@ -317,12 +317,6 @@ def _mixed_random(rng, length_m):
     oncoming = bool(rng.random() < 0.6) and lanes_left > 0
     edge = str(rng.choice(["curb", "gravel", "grass"]))
     marking_kind = str(rng.choice(["none", "center", "full", "full"]))
-    if marking_kind == "none":
-        # Without paint nothing shows which lane is the car's: the middle of three and the right
-        # of three look the same, so a driver keeps right, as on any unmarked road. (Lanes on
-        # the right here made the labels contradict the image: the model learned to drift
-        # towards the road's middle on every wide unmarked road.)
-        lanes_left, lanes_right = lanes_left + lanes_right, 0
     markings: list[Marking] = []
     right_line, left_line = -w / 2 - lanes_right * w, w / 2 + lanes_left * w
     color_center = YELLOW if rng.random() < 0.6 else WHITE

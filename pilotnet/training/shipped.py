@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
 import os
 import platform
 import shutil
@@ -31,6 +32,7 @@ from pilotnet.atomic import write_atomically
 from pilotnet.errors import PilotNetError
 from pilotnet.model import checkpoint as _checkpoint
 from pilotnet.model.checkpoint import load_checkpoint, save_checkpoint
+from pilotnet.training.augment import AugmentRange
 from pilotnet.training.samples import SampleSet, concat, curve_weights
 from pilotnet.training.train import TrainConfig, train
 
@@ -48,6 +50,11 @@ class ShipRecipe:
     extra_mixed_worlds: int = 40
     frames_per_world: int = 100  # from the 10 fps drive, spread over the whole road
     shifted_views: int = 3  # extra views per frame from shifted/rotated poses
+    # Their range (uniform in +-). 1.5 m and 9 degrees, to cover the 7 degrees of heading error
+    # that drifts had built up at the 1 m intervention line, left the network dead from step 200
+    # (pilotnet/weights/README.md).
+    view_shift_m: float = 1.0
+    view_yaw_deg: float = 6.0
     val_worlds: int = 12
     val_frames_per_world: int = 30
     road_m: float = 800.0
@@ -66,15 +73,17 @@ class ShipRecipe:
     # with room (VisualBackProp shift test 0.88 / 0.10, against 0.73 / 0.27 without a penalty).
     # The table: pilotnet/weights/README.md.
     activation_l1: float = 0.2
-    # DAgger: after `dagger_after_steps` steps, the half-trained model drives `dagger_worlds`
-    # more training worlds (seeds 200.., `dagger_scenarios` in turn) in closed loop, and every
-    # `dagger_every`-th frame it sees joins the training set, labelled with the driver's return
-    # to the lane centre from the state it drove into; training then goes on to `steps`. The
-    # scenarios are the unmarked ones, where a random draw of roads found the model drifting
-    # (pilotnet/weights/README.md): nothing but the edges says where the lane is there.
-    dagger_worlds: int = 24
+    # DAgger (off in the shipped recipe): after `dagger_after_steps` steps, the half-trained
+    # model drives `dagger_worlds` more training worlds (seeds 200.., `dagger_scenarios` in turn)
+    # in closed loop, and every `dagger_every`-th frame it sees joins the training set, labelled
+    # with the driver's return to the lane centre from the state it drove into; training then
+    # goes on to `steps`. The scenarios are the unmarked ones, where a random draw of roads found
+    # the model drifting: nothing but the edges says where the lane is there. 24 worlds, every
+    # 2nd frame, lifted a 50-road draw from 98.81% to 99.60% but put more of VisualBackProp's
+    # mass on the sky (pilotnet/weights/README.md), so the shipped model is trained without.
+    dagger_worlds: int = 0
     dagger_after_steps: int = 3000
-    dagger_every: int = 2
+    dagger_every: int = 4
     dagger_scenarios: tuple[str, ...] = (
         "no-markings-parked-cars",
         "construction-roadside",
@@ -95,21 +104,23 @@ def _world_job(args: tuple) -> SampleSet:
     from pilotnet.training.simdrives import world_samples
 
     torch.set_num_threads(1)  # one process per core: threads inside would only contend
-    scenario, seed, frames, views, road_m, w, h = args
+    scenario, seed, frames, views, road_m, w, h, shift_m, yaw_deg = args
     world = make_world(scenario, seed, road_m)
     cam = Camera(width=w, height=h)
     roi = Camera().default_roi()
+    views_range = AugmentRange(max_shift_m=shift_m, max_yaw_rad=math.radians(yaw_deg))
     return world_samples(
-        world, cam, roi, seed=seed, shifted_views=views, max_frames=frames, group=0
-    )
+        world, cam, roi, seed=seed, shifted_views=views, augment=views_range, max_frames=frames,
+        group=0,
+    )  # fmt: skip
 
 
 def _jobs(r: ShipRecipe) -> list[tuple]:
-    """One job per world: (scenario, seed, frames, views, road_m, width, height); training
-    worlds first, then validation worlds."""
+    """One job per world: (scenario, seed, frames, views, road_m, width, height, view shift m,
+    view yaw degrees); training worlds first, then validation worlds."""
     from pilotnet.training.simdrives import TRAIN_SCENARIOS
 
-    size = (r.road_m, r.render_width, r.render_height)
+    size = (r.road_m, r.render_width, r.render_height, r.view_shift_m, r.view_yaw_deg)
     train = [(TRAIN_SCENARIOS[k % len(TRAIN_SCENARIOS)], k) for k in range(r.train_worlds)]
     train += [("mixed-random", r.train_worlds + j) for j in range(r.extra_mixed_worlds)]
     val = [
@@ -123,8 +134,11 @@ def _jobs(r: ShipRecipe) -> list[tuple]:
 
 
 def _cache_name(job: tuple) -> str:
-    scenario, seed, frames, views, road_m, w, h = job
-    return f"world-{scenario}-seed{seed}-f{frames}-v{views}-{road_m:g}m-{w}x{h}.npz"
+    scenario, seed, frames, views, road_m, w, h, shift_m, yaw_deg = job
+    return (
+        f"world-{scenario}-seed{seed}-f{frames}-v{views}-{road_m:g}m-{w}x{h}"
+        f"-shift{shift_m:g}m-yaw{yaw_deg:g}deg.npz"
+    )
 
 
 CACHE_FORMAT = "pilotnet.world-samples.v1"
@@ -478,7 +492,9 @@ def rebuild_shipped(
     f = res.final
     print(
         f"model {path}: {res.steps_done} steps, validation MAE {f.get('val_mae', float('nan')):.5f} 1/m; "
-        f"data {t_data:.0f} s + training {res.seconds:.0f} s = {t_all / 60:.1f} min",
+        f"data {t_data:.0f} s + training {res.seconds:.0f} s"
+        + (f" + DAgger drives {t_drive:.0f} s" if r.dagger_worlds > 0 else "")
+        + f" = {t_all / 60:.1f} min",
         flush=True,
     )
     if replace_shipped:

@@ -32,7 +32,9 @@ SMALL = ShipRecipe(
     road_m=300.0,
     steps=150,
     batch_size=32,
-    dagger_worlds=0,  # the bounds below were measured without DAgger
+    dagger_worlds=0,  # the bounds below were measured without DAgger,
+    view_shift_m=1.0,  # with views shifted by up to 1 m and 6 degrees
+    view_yaw_deg=6.0,
 )
 SPREAD_MARGIN = 0.1  # of the range's ends, each side
 VAL_MAE = (0.01288, 0.01339)  # 1/m, the seeds' range
