@@ -110,9 +110,8 @@ def _world_job(args: tuple) -> SampleSet:
     roi = Camera().default_roi()
     views_range = AugmentRange(max_shift_m=shift_m, max_yaw_rad=math.radians(yaw_deg))
     return world_samples(
-        world, cam, roi, seed=seed, shifted_views=views, augment=views_range, max_frames=frames,
-        group=0,
-    )  # fmt: skip
+        world, cam, roi, seed=seed, shifted_views=views, augment=views_range, max_frames=frames
+    )
 
 
 def _jobs(r: ShipRecipe) -> list[tuple]:

@@ -1,5 +1,7 @@
 """The shipped recipe's settings reach the worlds it renders."""
 
+from dataclasses import replace
+
 import numpy as np
 
 from pilotnet.training import shipped
@@ -25,20 +27,17 @@ def _labels(recipe: shipped.ShipRecipe) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_views_shifted_by_nothing_are_labelled_as_the_driven_view():
-    driven, shifted = _labels(shipped.ShipRecipe(**{**TINY.to_dict(), "view_shift_m": 0.0,
-                                                    "view_yaw_deg": 0.0}))  # fmt: skip
+    driven, shifted = _labels(replace(TINY, view_shift_m=0.0, view_yaw_deg=0.0))
     np.testing.assert_allclose(shifted, np.repeat(driven[:, None], 2, axis=1), atol=1e-7)
 
 
 def test_a_wider_view_range_gives_larger_corrections():
     driven, narrow = _labels(TINY)
-    _, wide = _labels(shipped.ShipRecipe(**{**TINY.to_dict(), "view_shift_m": 3.0,
-                                            "view_yaw_deg": 18.0}))  # fmt: skip
+    _, wide = _labels(replace(TINY, view_shift_m=3.0, view_yaw_deg=18.0))
     assert np.abs(wide - driven[:, None]).mean() > 2 * np.abs(narrow - driven[:, None]).mean()
 
 
 def test_the_view_range_is_part_of_the_cache_name():
     a = shipped._cache_name(shipped._jobs(TINY)[0])
-    b = shipped._cache_name(shipped._jobs(shipped.ShipRecipe(**{**TINY.to_dict(),
-                                                                "view_shift_m": 1.5}))[0])  # fmt: skip
+    b = shipped._cache_name(shipped._jobs(replace(TINY, view_shift_m=1.5))[0])
     assert a != b and "shift1m-yaw6deg" in a
