@@ -63,7 +63,7 @@ def register(subparsers) -> None:
         help="with --ship: DAgger; after --dagger-after steps the model drives N more training "
         "worlds (seeds 200.., the unmarked scenarios in turn) in closed loop, and the frames it "
         "sees join the training set, labelled with the return to the lane centre from where it "
-        "drove (default 0: off, as in the shipped recipe)",
+        "drove (default 24, the shipped recipe; 0: off)",
     )
     p.add_argument(
         "--dagger-after",

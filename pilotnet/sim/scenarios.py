@@ -317,6 +317,10 @@ def _mixed_random(rng, length_m):
     oncoming = bool(rng.random() < 0.6) and lanes_left > 0
     edge = str(rng.choice(["curb", "gravel", "grass"]))
     marking_kind = str(rng.choice(["none", "center", "full", "full"]))
+    if marking_kind == "none":
+        # Without paint a driver keeps right: the middle of three lanes would look like the right
+        # of three, and the label would contradict the image. Same road width.
+        lanes_left, lanes_right = lanes_left + lanes_right, 0
     markings: list[Marking] = []
     right_line, left_line = -w / 2 - lanes_right * w, w / 2 + lanes_left * w
     color_center = YELLOW if rng.random() < 0.6 else WHITE

@@ -25,6 +25,7 @@ import zipfile
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -35,6 +36,9 @@ from pilotnet.model.checkpoint import load_checkpoint, save_checkpoint
 from pilotnet.training.augment import AugmentRange
 from pilotnet.training.samples import SampleSet, concat, curve_weights
 from pilotnet.training.train import TrainConfig, train
+
+if TYPE_CHECKING:
+    from pilotnet.sim.world import World
 
 VAL_SEED_OFFSET = 500
 DAGGER_SEED_OFFSET = 200  # DAgger worlds: seeds 200..499, training seeds the base worlds never use
@@ -67,29 +71,30 @@ class ShipRecipe:
     mirror: bool = True  # flipped views with negated labels: a left curve teaches a right one
     photometric: float = 0.2  # brightness / contrast / colour jitter
     curve_max_ratio: float = 4.0
-    # L1 penalty on the conv activations (`pilotnet.train.activation_penalty`), chosen on the
-    # validation drives (seeds 500-502 and 505, 60 frames) among 0, 0.02, 0.05, 0.1 and 0.2. 0.1
-    # met every saliency target in one run and missed the sky one when retrained; 0.2 met them all
-    # with room (VisualBackProp shift test 0.88 / 0.10, against 0.73 / 0.27 without a penalty).
-    # The table: pilotnet/weights/README.md.
-    activation_l1: float = 0.2
-    # DAgger (off in the shipped recipe): after `dagger_after_steps` steps, the half-trained
-    # model drives `dagger_worlds` more training worlds (seeds 200.., `dagger_scenarios` in turn)
-    # in closed loop, and every `dagger_every`-th frame it sees joins the training set, labelled
-    # with the driver's return to the lane centre from the state it drove into; training then
-    # goes on to `steps`. The scenarios are the unmarked ones, where a random draw of roads found
-    # the model drifting: nothing but the edges says where the lane is there. 24 worlds, every
-    # 2nd frame, lifted a 50-road draw from 98.81% to 99.60% but put more of VisualBackProp's
-    # mass on the sky (pilotnet/weights/README.md), so the shipped model is trained without.
-    dagger_worlds: int = 0
+    # L1 penalty on the conv activations (`pilotnet.train.activation_penalty`). 0.2 was chosen
+    # on the validation drives among 0, 0.02, 0.05, 0.1 and 0.2 without DAgger; with DAgger's
+    # frames in the data 0.2 put 0.24 of VisualBackProp's area share on the sky (target < 0.2),
+    # 0.3 puts 0.06 there. The tables: pilotnet/weights/README.md.
+    activation_l1: float = 0.3
+    # DAgger: after `dagger_after_steps` steps, the half-trained model drives `dagger_worlds`
+    # more training worlds (seeds 200.., `dagger_scenarios` in turn) in closed loop, and every
+    # `dagger_every`-th frame it sees joins the training set, labelled with the driver's return
+    # to the lane centre from the state it drove into; training then goes on to `steps`. The
+    # scenarios are the unmarked ones, where random draws of roads found the model drifting:
+    # nothing but the edges says where the lane is there. 0 worlds turns it off.
+    dagger_worlds: int = 24
     dagger_after_steps: int = 3000
-    dagger_every: int = 4
+    dagger_every: int = 2
     dagger_scenarios: tuple[str, ...] = (
         "no-markings-parked-cars",
         "construction-roadside",
         "mixed-random",
         "grass-edge",
     )
+    # The share of DAgger worlds driven at dusk instead of their drawn light (a quarter of all
+    # worlds are dusk already): the drifts left of the lane that DAgger alone did not cure were
+    # at dusk, where the parked cars and trees throw long shadows across it.
+    dagger_dusk_share: float = 0.5
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -261,6 +266,8 @@ def check_dagger(r: ShipRecipe) -> None:
         )
     if r.dagger_every < 1:
         raise PilotNetError(f"DAgger: every {r.dagger_every}-th frame, expected >= 1")
+    if not 0.0 <= r.dagger_dusk_share <= 1.0:
+        raise PilotNetError(f"DAgger dusk share: {r.dagger_dusk_share}, expected 0 to 1")
     from pilotnet.sim.scenarios import SCENARIOS
 
     unknown = [s for s in r.dagger_scenarios if s not in SCENARIOS]
@@ -270,9 +277,16 @@ def check_dagger(r: ShipRecipe) -> None:
         )
 
 
+def dusk_worlds(n: int, share: float) -> list[bool]:
+    """Which of n DAgger worlds are driven at dusk: spread evenly, round(n * share) of them
+    (share 0.5: the 2nd, 4th, ...)."""
+    return [math.floor((k + 1) * share + 1e-9) > math.floor(k * share + 1e-9) for k in range(n)]
+
+
 def _dagger_jobs(r: ShipRecipe) -> list[tuple]:
-    """One job per DAgger world: (scenario, seed, every, road_m, width, height, after)."""
+    """One job per DAgger world: (scenario, seed, every, road_m, width, height, after, dusk)."""
     names = r.dagger_scenarios
+    dusk = dusk_worlds(r.dagger_worlds, r.dagger_dusk_share)
     return [
         (
             names[k % len(names)],
@@ -282,14 +296,27 @@ def _dagger_jobs(r: ShipRecipe) -> list[tuple]:
             r.render_width,
             r.render_height,
             r.dagger_after_steps,
+            dusk[k],
         )
         for k in range(r.dagger_worlds)
     ]
 
 
 def _dagger_cache_name(job: tuple) -> str:
-    scenario, seed, every, road_m, w, h, after = job
-    return f"driven-{scenario}-seed{seed}-every{every}-after{after}-{road_m:g}m-{w}x{h}.npz"
+    scenario, seed, every, road_m, w, h, after, dusk = job
+    light = "-dusk" if dusk else ""
+    return f"driven-{scenario}-seed{seed}{light}-every{every}-after{after}-{road_m:g}m-{w}x{h}.npz"
+
+
+def _dagger_job_world(job: tuple) -> World:
+    """The world a DAgger job drives: its scenario's world for the seed, lit at dusk if asked."""
+    from pilotnet.sim.scenarios import lighting, make_world
+
+    scenario, seed, _every, road_m, _w, _h, _after, dusk = job
+    world = make_world(scenario, seed, road_m)
+    if dusk:  # the same road and objects, lit at dusk (its own draw of the sun's direction)
+        world.lighting = lighting(np.random.default_rng([seed, 1]), "dusk")
+    return world
 
 
 def _dagger_job(job: tuple) -> SampleSet:
@@ -297,15 +324,13 @@ def _dagger_job(job: tuple) -> SampleSet:
     import torch
 
     from pilotnet.sim.camera import Camera
-    from pilotnet.sim.scenarios import make_world
     from pilotnet.training import simdrives
 
     torch.set_num_threads(1)  # one process per core
-    scenario, seed, every, road_m, w, h, _after = job
-    world = make_world(scenario, seed, road_m)
+    every, w, h = job[2], job[4], job[5]
     model = simdrives._WORKER["model"]
     return simdrives.driven_samples(
-        model, world, Camera(width=w, height=h), Camera().default_roi(), every
+        model, _dagger_job_world(job), Camera(width=w, height=h), Camera().default_roi(), every
     )
 
 
@@ -412,6 +437,11 @@ def _train_config(r: ShipRecipe, seed: int) -> TrainConfig:
     )
 
 
+def _dusk_note(r: ShipRecipe) -> str:
+    n = sum(dusk_worlds(r.dagger_worlds, r.dagger_dusk_share))
+    return f"; {n} of them at dusk" if n else ""
+
+
 def _provenance(r: ShipRecipe) -> dict:
     return {
         "data": "road world (pilotnet.sim) only: procedurally generated, no third-party images",
@@ -420,8 +450,8 @@ def _provenance(r: ShipRecipe) -> dict:
         **(
             {
                 "dagger_worlds": f"seeds {DAGGER_SEED_OFFSET}..{DAGGER_SEED_OFFSET + r.dagger_worlds - 1}"
-                f" ({', '.join(r.dagger_scenarios)} in turn), driven by the model after "
-                f"{r.dagger_after_steps} steps"
+                f" ({', '.join(r.dagger_scenarios)} in turn{_dusk_note(r)}), driven by the model "
+                f"after {r.dagger_after_steps} steps"
             }
             if r.dagger_worlds > 0
             else {}

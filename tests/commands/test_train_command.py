@@ -80,6 +80,7 @@ TINY = dict(
     steps=3,
     batch_size=4,
     warmup_steps=1,
+    dagger_worlds=0,
 )
 
 

@@ -110,3 +110,42 @@ def test_dagger_samples_are_cached_in_a_new_folder_and_read_back(tmp_path):
     assert len(list(cache.glob("driven-*.npz"))) == 1 and len(first) > 0
     again = dagger_samples(Constant(0.5), r, 1, False, cache)  # another model: the cache is used
     assert torch.equal(again.inputs, first.inputs) and torch.equal(again.labels, first.labels)
+
+
+@pytest.mark.parametrize(
+    "n, share, want",
+    [(6, 0.0, []), (6, 0.5, [1, 3, 5]), (6, 1.0, [0, 1, 2, 3, 4, 5]), (8, 0.25, [3, 7])],
+)
+def test_dusk_worlds_are_spread_evenly_over_the_dagger_worlds(n, share, want):
+    from pilotnet.training.shipped import dusk_worlds
+
+    assert [k for k, dusk in enumerate(dusk_worlds(n, share)) if dusk] == want
+
+
+def test_a_dagger_world_at_dusk_is_the_same_road_lit_at_dusk_and_cached_apart(tmp_path):
+    """The dusk share changes the light of the chosen worlds only, and their cache name, so a
+    cache driven in their own light is never read for them."""
+    from pilotnet.training import shipped
+
+    r = ShipRecipe(
+        road_m=160.0, render_width=96, render_height=54, dagger_worlds=2, dagger_every=10,
+        dagger_scenarios=("grass-edge",), dagger_dusk_share=0.5,
+    )  # fmt: skip
+    plain, dusk = shipped._dagger_jobs(r)
+    assert (plain[-1], dusk[-1]) == (False, True)
+    names = {shipped._dagger_cache_name(j) for j in (plain, dusk)}
+    assert "-dusk-" in shipped._dagger_cache_name(dusk) and len(names) == 2
+    assert "-dusk" not in shipped._dagger_cache_name(plain)
+    lit = shipped._dagger_job_world(dusk)
+    from pilotnet.sim.scenarios import make_world
+
+    drawn = make_world("grass-edge", dusk[1], 160.0)
+    assert lit.lighting.name == "dusk" and drawn.style == lit.style
+    assert [t.s for t in drawn.statics] == [t.s for t in lit.statics]
+    assert "1 of them at dusk" in shipped._provenance(r)["dagger_worlds"]
+
+
+def test_a_dusk_share_outside_0_to_1_is_refused():
+    r = ShipRecipe(steps=150, dagger_worlds=2, dagger_after_steps=100, dagger_dusk_share=1.5)
+    with pytest.raises(PilotNetError, match="dusk share: 1.5, expected 0 to 1"):
+        check_dagger(r)

@@ -35,6 +35,7 @@ SMALL = ShipRecipe(
     dagger_worlds=0,  # the bounds below were measured without DAgger,
     view_shift_m=1.0,  # with views shifted by up to 1 m and 6 degrees
     view_yaw_deg=6.0,
+    activation_l1=0.2,  # and this penalty
 )
 SPREAD_MARGIN = 0.1  # of the range's ends, each side
 VAL_MAE = (0.01288, 0.01339)  # 1/m, the seeds' range
