@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import ctypes
 import dataclasses
 import os
-import sys
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -22,6 +20,7 @@ from app.shiftview import CurveRequest, CurveStore
 from app.state import FrameKey
 from app.timeline import TimelineStore
 from app.trust import TrustResult, trust_store
+from pilotnet.allocator import keep_freed_memory
 from pilotnet.explain.shift import ShiftTestResult
 
 
@@ -65,6 +64,8 @@ class Shared:
         """The catalog of `paths` (and of `record_dir`, where live drives are recorded), the model
         in eval mode and empty caches (`cache_mb` for frames)."""
         folder = Path(record_dir).resolve() if record_dir is not None else None
+        # A frame's arrays are megabytes each (the decoded frame, the monitor image, the encoder's
+        # copy): from the heap, the memory of the frame freed serves the next.
         keep_freed_memory()
         return cls(
             model=model.eval(),
@@ -91,31 +92,3 @@ class Shared:
 
 
 _CATALOG_LOCK = threading.Lock()
-
-# glibc's mallopt parameters (malloc.h): give free memory at the heap's top back to the system
-# only past this much, and serve allocations below this size from the heap, not maps of their own.
-_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
-TRIM_THRESHOLD = 64 * 2**20
-MMAP_THRESHOLD = 32 * 2**20  # glibc's largest (HEAP_MAX_SIZE / 2 on 64-bit)
-
-
-def keep_freed_memory() -> bool:
-    """Have the C allocator serve a frame's buffers from its heap and keep them when freed
-    (glibc only; False elsewhere, where nothing changes).
-
-    A frame's arrays are megabytes each (the decoded frame, the monitor image, the encoder's
-    copy), over glibc's threshold for an allocation mapped on its own: each was mapped afresh and
-    unmapped when freed, so every new frame paid a page fault for each 4 KiB it wrote. From the
-    heap, the memory of a frame freed (the last one's temporaries, one the frame cache let go)
-    serves the next, and the heap grows in large steps while the cache fills.
-    """
-    if not sys.platform.startswith("linux"):
-        return False
-    try:
-        mallopt = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError):  # not glibc (musl has no mallopt)
-        return False
-    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
-    trimmed = mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD)
-    mapped = mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD)
-    return bool(trimmed and mapped)

@@ -4,7 +4,7 @@ A guard on the artifact, not on code: retraining with a recipe that drives worse
 drift off the road structure fails here. The bounds are the issue's targets or close to them; the
 shipped model's values are in the comments, and the model trained without the activation penalty
 (shift 0.69 / 0.29, lane markings 1.7, road edges 1.7, sky 0.21 on the same frames) fails two
-of the three.
+of the three, and the recipe with DAgger at the penalty before (0.2: sky 0.24) fails the last.
 The full evaluation is in pilotnet/weights/.
 """
 
@@ -50,13 +50,13 @@ def test_visualbackprop_passes_the_papers_shift_test(model, drives):
     """Shifting VisualBackProp's Class 1 moves the steering like the whole image; Class 2 barely.
 
     At the sizes this model was accepted with: a 30-frame-pixel dilation and +-40 px shifts of
-    the 640-wide frames. The frame-relative defaults (96 px, +-128 px) give 0.68 / 0.20 on these
-    frames: the README's trust section has the numbers."""
+    the 640-wide frames. The README's trust section has the numbers at the frame-relative
+    defaults (96 px, +-128 px)."""
     frames, _ = spread_frames(drives, 12)
     s = shift_summary(
         model, frames, method="visualbackprop", shifts=range(-40, 41, 4), dilation_px=30
     )
-    assert s.class1_rel > 0.75 and s.class2_rel < 0.3, s  # shipped: 0.82 / 0.18
+    assert s.class1_rel > 0.75 and s.class2_rel < 0.3, s  # shipped: 0.90 / 0.10
 
 
 def test_visualbackprop_mass_lies_on_lane_markings_and_road_edges(model, drives):
@@ -65,5 +65,5 @@ def test_visualbackprop_mass_lies_on_lane_markings_and_road_edges(model, drives)
     frames, labels = spread_frames(drives, 16)
     score = saliency_vs_labels(model, frames, labels, CLASS_NAMES, methods=["visualbackprop"])
     r = score["visualbackprop"].ratio
-    assert r["lane_marking"] > 2 and r["road_edge"] > 2 and r["road"] < 1, r  # 10.3, 4.3, 0.33
-    assert r["sky"] < 0.2, r  # 0.05
+    assert r["lane_marking"] > 2 and r["road_edge"] > 2 and r["road"] < 1, r  # 12.8, 4.2, 0.35
+    assert r["sky"] < 0.2, r  # 0.06

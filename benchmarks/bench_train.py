@@ -1,0 +1,113 @@
+"""Cost of a training step with and without keeping freed memory in the C allocator, in one run.
+
+Trains the shipped recipe's step (batch 64, mirror, colour jitter, activation penalty) for a few
+hundred steps on random frames, once per allocator setting, each in a fresh process (the setting
+is process-wide and cannot be undone), and prints a Markdown table: milliseconds per step (wall
+and CPU), the share of that CPU spent in the kernel, minor page faults per step, and the ratio to
+glibc's defaults, and the peak memory. Every run must end with the same weights: the setting moves memory, never a
+number.
+
+    python benchmarks/bench_train.py [--steps 300] [--samples 6000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+
+SETTINGS = {
+    "glibc defaults": None,
+    "keep freed memory, 64 MB at the heap's top (the explorer's)": 64 * 2**20,
+    "keep freed memory, 256 MB at the heap's top": 256 * 2**20,
+    "keep freed memory, 1 GB at the heap's top": 2**30,
+}
+
+
+def run_one(trim: int | None, steps: int, samples: int) -> dict:
+    """Train in this process (a fresh one) and report its cost and a hash of the weights."""
+    import numpy as np
+    import torch
+
+    from pilotnet.allocator import keep_freed_memory
+    from pilotnet.training.samples import SampleSet
+    from pilotnet.training.train import TrainConfig, train
+
+    if trim is not None:
+        keep_freed_memory(trim)
+    torch.set_num_threads(2)
+    rng = np.random.default_rng(0)
+    inputs = torch.from_numpy(rng.integers(0, 256, (samples, 3, 66, 200), dtype=np.uint8))
+    labels = torch.from_numpy(rng.normal(0, 0.01, samples).astype(np.float32))
+    data = SampleSet(inputs, labels, torch.ones(samples), np.zeros(samples, np.int64), ["random"])
+    val = SampleSet(inputs[:64], labels[:64], torch.ones(64), np.zeros(64, np.int64), ["random"])
+    cfg = TrainConfig(
+        steps=steps, batch_size=64, activation_l1=0.3, mirror=True, photometric=0.2,
+        eval_every=steps, checkpoint_every_s=1e9,
+    )  # fmt: skip
+    before = resource.getrusage(resource.RUSAGE_SELF)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as out:
+        res = train(data, val, out, cfg, progress=False)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_SELF)
+    digest = hashlib.sha256()
+    for v in res.model.state_dict().values():
+        digest.update(v.numpy().tobytes())
+    user, system = after.ru_utime - before.ru_utime, after.ru_stime - before.ru_stime
+    return {
+        "wall_ms": 1000 * wall / steps,
+        "cpu_ms": 1000 * (user + system) / steps,
+        "kernel_share": system / (user + system),
+        "faults": (after.ru_minflt - before.ru_minflt) / steps,
+        "peak_mb": after.ru_maxrss / 1024,
+        "weights": digest.hexdigest()[:16],
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--samples", type=int, default=6000)
+    ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child is not None:
+        trim = None if args.child == "none" else int(args.child)
+        print(json.dumps(run_one(trim, args.steps, args.samples)))
+        return
+    rows = {}
+    for name, trim in SETTINGS.items():
+        cmd = [sys.executable, __file__, "--steps", str(args.steps), "--samples", str(args.samples)]
+        out = subprocess.run(
+            [*cmd, "--child", "none" if trim is None else str(trim)],
+            check=True, capture_output=True, text=True,
+        )  # fmt: skip
+        rows[name] = json.loads(out.stdout.strip().splitlines()[-1])
+    base = rows["glibc defaults"]
+    print(
+        f"{args.steps} steps of 64 on {args.samples} random frames, 2 threads, one process each\n"
+    )
+    print(
+        "| allocator | ms/step wall | ms/step CPU | kernel share | page faults/step | "
+        "peak RSS MB | x defaults (wall) | weights |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---:|---|")
+    for name, r in rows.items():
+        print(
+            f"| {name} | {r['wall_ms']:.1f} | {r['cpu_ms']:.1f} | {r['kernel_share']:.0%} | "
+            f"{r['faults']:.0f} | {r['peak_mb']:.0f} | {r['wall_ms'] / base['wall_ms']:.2f} | "
+            f"{r['weights']} |"
+        )
+    same = len({r["weights"] for r in rows.values()}) == 1
+    print(f"\nweights equal in every run: {same}")
+    if not same:
+        sys.exit("the allocator setting changed the trained weights")
+
+
+if __name__ == "__main__":
+    main()
