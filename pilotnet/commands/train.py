@@ -210,19 +210,9 @@ def parse_side_cameras(items: list[str]) -> dict[str, float]:
     return cams
 
 
-# Free memory the C allocator keeps at its heap's top for the next training step: a step's
-# activations and gradients come to more than the 64 MB the explorer keeps
-# (benchmarks/bench_train.py).
-TRAIN_TRIM_THRESHOLD = 256 * 2**20
-
-
 def run(args: argparse.Namespace) -> int:
-    from pilotnet.allocator import keep_freed_memory
     from pilotnet.training import train as training
 
-    # Each step's buffers come back from the heap instead of new pages; the workers that render
-    # and drive inherit the setting. It moves memory, never a number (the benchmark checks).
-    keep_freed_memory(TRAIN_TRIM_THRESHOLD)
     if args.ship:
         return _ship(args)
     if args.replace_shipped:
