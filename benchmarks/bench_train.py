@@ -3,9 +3,9 @@
 Trains the shipped recipe's step (batch 64, mirror, colour jitter, activation penalty) for a few
 hundred steps on random frames, once per allocator setting, each in a fresh process (the setting
 is process-wide and cannot be undone), and prints a Markdown table: milliseconds per step (wall
-and CPU), the share of that CPU spent in the kernel, minor page faults per step, and the ratio to
-glibc's defaults, and the peak memory. Every run must end with the same weights: the setting moves memory, never a
-number.
+and CPU), the share of that CPU spent in the kernel, minor page faults per step, the peak memory
+and the ratio to glibc's defaults. Every run must end with the same weights: the setting moves
+memory, never a number.
 
     python benchmarks/bench_train.py [--steps 300] [--samples 6000]
 """

@@ -25,7 +25,7 @@ import zipfile
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -283,12 +283,25 @@ def dusk_worlds(n: int, share: float) -> list[bool]:
     return [math.floor((k + 1) * share + 1e-9) > math.floor(k * share + 1e-9) for k in range(n)]
 
 
-def _dagger_jobs(r: ShipRecipe) -> list[tuple]:
-    """One job per DAgger world: (scenario, seed, every, road_m, width, height, after, dusk)."""
+class DaggerJob(NamedTuple):
+    """One DAgger world to drive (sent to a worker process)."""
+
+    scenario: str
+    seed: int
+    every: int
+    road_m: float
+    width: int
+    height: int
+    after: int
+    dusk: bool
+
+
+def _dagger_jobs(r: ShipRecipe) -> list[DaggerJob]:
+    """One job per DAgger world: the recipe's scenarios in turn, seeds from 200."""
     names = r.dagger_scenarios
     dusk = dusk_worlds(r.dagger_worlds, r.dagger_dusk_share)
     return [
-        (
+        DaggerJob(
             names[k % len(names)],
             DAGGER_SEED_OFFSET + k,
             r.dagger_every,
@@ -302,24 +315,25 @@ def _dagger_jobs(r: ShipRecipe) -> list[tuple]:
     ]
 
 
-def _dagger_cache_name(job: tuple) -> str:
-    scenario, seed, every, road_m, w, h, after, dusk = job
-    light = "-dusk" if dusk else ""
-    return f"driven-{scenario}-seed{seed}{light}-every{every}-after{after}-{road_m:g}m-{w}x{h}.npz"
+def _dagger_cache_name(job: DaggerJob) -> str:
+    light = "-dusk" if job.dusk else ""
+    return (
+        f"driven-{job.scenario}-seed{job.seed}{light}-every{job.every}-after{job.after}-"
+        f"{job.road_m:g}m-{job.width}x{job.height}.npz"
+    )
 
 
-def _dagger_job_world(job: tuple) -> World:
+def _dagger_job_world(job: DaggerJob) -> World:
     """The world a DAgger job drives: its scenario's world for the seed, lit at dusk if asked."""
     from pilotnet.sim.scenarios import lighting, make_world
 
-    scenario, seed, _every, road_m, _w, _h, _after, dusk = job
-    world = make_world(scenario, seed, road_m)
-    if dusk:  # the same road and objects, lit at dusk (its own draw of the sun's direction)
-        world.lighting = lighting(np.random.default_rng([seed, 1]), "dusk")
+    world = make_world(job.scenario, job.seed, job.road_m)
+    if job.dusk:  # the same road and objects, lit at dusk (its own draw of the sun's direction)
+        world.lighting = lighting(np.random.default_rng([job.seed, 1]), "dusk")
     return world
 
 
-def _dagger_job(job: tuple) -> SampleSet:
+def _dagger_job(job: DaggerJob) -> SampleSet:
     """One DAgger world's samples, driven by the model the worker inherited (fork)."""
     import torch
 
@@ -327,10 +341,10 @@ def _dagger_job(job: tuple) -> SampleSet:
     from pilotnet.training import simdrives
 
     torch.set_num_threads(1)  # one process per core
-    every, w, h = job[2], job[4], job[5]
     model = simdrives._WORKER["model"]
+    cam = Camera(width=job.width, height=job.height)
     return simdrives.driven_samples(
-        model, _dagger_job_world(job), Camera(width=w, height=h), Camera().default_roi(), every
+        model, _dagger_job_world(job), cam, Camera().default_roi(), job.every
     )
 
 
