@@ -53,7 +53,7 @@ def run_one(trim: int | None, steps: int, samples: int) -> dict:
     before = resource.getrusage(resource.RUSAGE_SELF)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as out:
-        res = train(data, val, out, cfg, progress=False)
+        res = train(data, val, out, cfg, progress=False, trim_threshold=None)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_SELF)
     digest = hashlib.sha256()

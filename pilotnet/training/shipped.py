@@ -387,9 +387,10 @@ def dagger_samples(
     return concat([results[i] for i in range(len(jobs))])
 
 
-def _train_with_dagger(r, train_set, val_set, out, cfg, roi, prov, workers, progress):
-    """Train to `dagger_after_steps`, add the DAgger samples the model then drives into, and
-    train on to the end (the second call resumes from OUT/checkpoint.pt)."""
+def _add_dagger(r, train_set, val_set, out, cfg, roi, prov, workers, progress):
+    """Train to `dagger_after_steps` and return the training set with the DAgger samples the
+    model then drives into, and the seconds the drives took (the training that follows resumes
+    from OUT/checkpoint.pt)."""
     import torch
 
     train(train_set, val_set, out, cfg, roi=roi, provenance=prov, progress=progress,
@@ -400,12 +401,10 @@ def _train_with_dagger(r, train_set, val_set, out, cfg, roi, prov, workers, prog
     t_drive = time.monotonic() - t0
     print(f"DAgger: {len(extra)} driven samples in {t_drive:.0f} s", flush=True)
     joined = concat([train_set, extra])
-    del train_set
     joined.weights = torch.from_numpy(
         curve_weights(joined.labels.numpy(), max_ratio=r.curve_max_ratio)
     )
-    res = train(joined, val_set, out, cfg, roi=roi, provenance=prov, progress=progress)
-    return res, t_drive
+    return joined, t_drive
 
 
 def backup_name(path: Path, now: _dt.datetime | None = None) -> Path:
@@ -513,13 +512,11 @@ def rebuild_shipped(
     roi = Camera().default_roi()
     t_drive = 0.0
     if r.dagger_worlds > 0:
-        res, t_drive = _train_with_dagger(
+        # Rebinding the name frees the set without DAgger's samples (2.5 GB) for the last steps.
+        train_set, t_drive = _add_dagger(
             r, train_set, val_set, out, cfg, roi, _provenance(r), workers, progress
         )
-    else:
-        res = train(
-            train_set, val_set, out, cfg, roi=roi, provenance=_provenance(r), progress=progress
-        )
+    res = train(train_set, val_set, out, cfg, roi=roi, provenance=_provenance(r), progress=progress)
     del train_set, val_set  # the samples are the rebuild's bulk; the model alone is written now
     t_all = time.monotonic() - t0
     ck = load_checkpoint(out / "model.pt")

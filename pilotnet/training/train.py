@@ -28,12 +28,17 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from pilotnet.allocator import keep_freed_memory
 from pilotnet.atomic import write_atomically
 from pilotnet.errors import CheckpointError
 from pilotnet.model.checkpoint import load_checkpoint, save_checkpoint
 from pilotnet.model.network import PilotNet, PilotNetConfig
 from pilotnet.model.roi import Roi
 from pilotnet.training.samples import SampleSet
+
+# Free memory the C allocator keeps at its heap's top between steps: a step's activations and
+# gradients come to more than the explorer's 64 MB (benchmarks/bench_train.py).
+TRAIN_TRIM_THRESHOLD = 256 * 2**20
 
 CSV_FIELDS = ["step", "train_loss", "val_loss", "val_mae", "val_rmse", "lr", "elapsed_s"]
 
@@ -396,10 +401,14 @@ def train(
     progress: bool = True,
     stop_after: int | None = None,
     on_eval: Callable[[dict], None] | None = None,
+    trim_threshold: int | None = TRAIN_TRIM_THRESHOLD,
 ) -> TrainResult:
     """Train PilotNet on preprocessed samples; resume from out_dir/checkpoint.pt when it exists.
 
     `stop_after` ends the run early at that step (with a checkpoint), as an interruption would.
+    `trim_threshold` has the C allocator keep that much freed memory for the next step
+    (`pilotnet.allocator.keep_freed_memory`, process-wide, from here on; None leaves it as it is).
+    It moves memory, never a number: the weights are the same either way.
     """
     cfg = config or TrainConfig()
     out = Path(out_dir)
@@ -412,6 +421,11 @@ def train(
     run, resumed_from = _start(
         train_set, val_set, out, cfg, roi or Roi(), provenance, model_config, resume
     )
+    if trim_threshold is not None:
+        # Only now: set while the caller still read its data, the small arrays that data came in
+        # would have stayed in the heap after they were joined (a rebuild's peak memory rose
+        # from 6.4 to 8.2 GB). A step's buffers then come back from the heap, not new pages.
+        keep_freed_memory(trim_threshold)
     run.t0 = time.monotonic()
     end = cfg.steps if stop_after is None else min(cfg.steps, stop_after)
     bar = tqdm(total=cfg.steps, initial=run.step, disable=not progress, desc="train", unit="step")

@@ -275,3 +275,52 @@ def test_a_shuffled_label_run_says_so_in_its_checkpoint_and_cannot_resume_a_real
         train(
             s, s, tmp_path / "real", dataclasses.replace(real, shuffle_labels=True), progress=False
         )
+
+
+def test_train_keeps_freed_memory_for_its_steps_unless_told_not_to(tmp_path, monkeypatch):
+    """`train` sets the C allocator once its data is in, with the threshold it is given; None
+    leaves the allocator alone (the benchmark compares settings that way)."""
+    import pilotnet.training.train as training
+
+    calls: list[int] = []
+    monkeypatch.setattr(training, "keep_freed_memory", lambda t: calls.append(t) or True)
+    tr, va = bar_samples(16, 0), bar_samples(8, 1, group=1)
+    train(tr, va, tmp_path / "a", small_cfg(steps=2), progress=False)
+    assert calls == [training.TRAIN_TRIM_THRESHOLD]
+    train(tr, va, tmp_path / "b", small_cfg(steps=2), progress=False, trim_threshold=None)
+    assert calls == [training.TRAIN_TRIM_THRESHOLD]
+
+
+_TRAIN_AND_HASH = """
+import hashlib, sys, tempfile
+sys.path.insert(0, sys.argv[2])
+from test_train import bar_samples, small_cfg
+from pilotnet.training.train import train
+trim = None if sys.argv[1] == "none" else int(sys.argv[1])
+with tempfile.TemporaryDirectory() as out:
+    res = train(bar_samples(64, 0), bar_samples(16, 1, group=1), out,
+                small_cfg(steps=20, batch_size=32, mirror=True, photometric=0.2,
+                          activation_l1=0.3), progress=False, trim_threshold=trim)
+h = hashlib.sha256()
+for v in res.model.state_dict().values():
+    h.update(v.numpy().tobytes())
+print(h.hexdigest())
+"""
+
+
+def test_the_allocator_setting_moves_memory_never_a_weight():
+    """The same run in two fresh processes, with glibc's defaults and with freed memory kept,
+    ends with the same weights bit for bit (the setting is process-wide: hence the processes)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    here = str(Path(__file__).parent)
+    digests = [
+        subprocess.run(
+            [sys.executable, "-c", _TRAIN_AND_HASH, trim, here],
+            check=True, capture_output=True, text=True, timeout=300,
+        ).stdout.split()[-1]
+        for trim in ("none", str(256 * 2**20))
+    ]  # fmt: skip
+    assert digests[0] == digests[1]
