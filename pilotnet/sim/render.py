@@ -246,14 +246,18 @@ class Renderer:
             best = i + ((cgx - wx[i]) * tc[i] + (cgy - wy[i]) * ts[i]) / cl.ds
         grid = np.clip(best, 0, n - 1).reshape(self._cshape).astype(np.float32)
         idx = cv2.remap(grid, self._umap_x, self._umap_y, cv2.INTER_LINEAR)  # (Hg, W)
-        wx32, wy32, tc32, ts32 = (a.astype(np.float32) for a in (wx, wy, tc, ts))
+        # The four per-sample values side by side: one gather of 16 bytes a pixel is several
+        # times faster than four gathers of 4 (the same numbers either way).
+        table = np.stack([wx, wy, tc, ts], -1).astype(np.float32)  # (n, 4)
         gx, gy = self._gx, self._gy
         inv = np.float32(1.0 / cl.ds)
         for it in range(_NEWTON):
-            i = np.clip(idx + 0.5, 0, n - 1).astype(np.int32)
-            ex = gx - wx32.take(i)
-            ey = gy - wy32.take(i)
-            cs, sn = tc32.take(i), ts32.take(i)
+            f = idx + np.float32(0.5)
+            i = np.clip(f, 0, n - 1, out=f).astype(np.int32)
+            at = table.take(i, axis=0)  # (Hg, W, 4)
+            ex = gx - at[..., 0]
+            ey = gy - at[..., 1]
+            cs, sn = at[..., 2], at[..., 3]
             along = ex * cs + ey * sn
             if it < _NEWTON - 1:
                 idx = i + along * inv
@@ -518,17 +522,23 @@ class Renderer:
 
     def _ground_poly(self, pts_xy: np.ndarray) -> np.ndarray | None:
         """(N, 2) convex ground polygon in the car frame -> fixed-point pixel polygon (row0 at 0)."""
-        pc = (
-            np.c_[pts_xy, np.zeros(len(pts_xy))] - [0.0, 0.0, self.camera.mount_height_m]
-        ) @ self._cam_rot.T
+        # Built in place: this runs for every shadow of every frame, where np.c_, np.stack and
+        # np.clip's wrapper cost more than the arithmetic (the numbers are the same).
+        cam = self.camera
+        pts = np.empty((len(pts_xy), 3))
+        pts[:, :2] = pts_xy
+        pts[:, 2] = -cam.mount_height_m
+        pc = pts @ self._cam_rot.T
         if (pc[:, 2] < NEAR_M).any():
             pc = _clip_near(pc)
             if len(pc) < 3:
                 return None
-        cam = self.camera
-        u = cam.cx + cam.fx * pc[:, 0] / pc[:, 2]
-        v = cam.cy + cam.fy * pc[:, 1] / pc[:, 2] - self.row0
-        return np.round(np.clip(np.stack([u, v], -1), -1e4, 1e4) * _ONE).astype(np.int32)[:, None]
+        uv = np.empty((len(pc), 2))
+        uv[:, 0] = cam.cx + cam.fx * pc[:, 0] / pc[:, 2]
+        uv[:, 1] = cam.cy + cam.fy * pc[:, 1] / pc[:, 2] - self.row0
+        np.clip(uv, -1e4, 1e4, out=uv)
+        uv *= _ONE
+        return np.rint(uv, out=uv).astype(np.int32)[:, None]
 
     def _draw_shadows(self, mask: np.ndarray, scene: dict | None) -> None:
         if scene is None:
