@@ -91,7 +91,7 @@ def register(subparsers) -> None:
         type=nonnegative_float(100.0),
         default=0.0,
         metavar="W",
-        help="penalise the mean conv activation with weight W (the shipped model: 0.2); "
+        help="penalise the mean conv activation with weight W (the shipped model: 0.3); "
         "sparser feature maps make VisualBackProp's masks follow what steers. The right weight "
         "depends on the data: too strong silences layers (a warning says so)",
     )
@@ -171,6 +171,15 @@ def _add_data_options(p: argparse.ArgumentParser) -> None:
         default=[],
         metavar="TOPIC=OFFSET",
         help="a side camera topic and its lateral offset in metres (right +, left -), repeatable",
+    )
+    p.add_argument(
+        "--smooth-steering",
+        type=nonnegative_float(10.0, "s"),
+        default=0.0,
+        metavar="S",
+        help="smooth the logged steering in time by a Gaussian of S seconds before training and "
+        "validating on it (keyboard logs steer in pulses of full lock and zeros; 0.3 suits "
+        "them); default 0: as recorded",
     )
     p.add_argument("--roi", default=None, help="ROI 'left,top,width,height' (default: the log's)")
     p.add_argument(
@@ -376,6 +385,7 @@ def load_training_data(args: argparse.Namespace):
                         seed=args.seed * 7919 + k,
                         group_name=str(path),
                         segment_s=segment_s,
+                        smooth_s=args.smooth_steering,
                     )
                 )
     every = concat(sets["train"])
@@ -403,6 +413,7 @@ def load_training_data(args: argparse.Namespace):
             "label_correction": "kappa - 6 d / L^2 - 4 psi / L (d, psi left +), L = 2 s * speed",
         },
         "fps": args.fps,
+        **({"steering_smoothed_s": args.smooth_steering} if args.smooth_steering else {}),
     }
     return train_set, val_set, roi, prov
 

@@ -251,6 +251,31 @@ def frame_speeds(rec, indices: Sequence[int], default_mps: float) -> np.ndarray:
     return out
 
 
+def smooth_steering(timestamps_ns, steering, sigma_s: float) -> np.ndarray:
+    """The steering signal smoothed in time by a Gaussian of `sigma_s` seconds (NaN where the log
+    has no value, and those left out of every mean); `sigma_s` 0 returns it unchanged.
+
+    A keyboard driver steers in pulses: full lock for a few frames, then exactly 0 (72% of the
+    Udacity simulator's labels). The frame after a pulse looks like the one in it, so a network
+    can only learn the pulses' local mean; smoothing makes that mean the label.
+    """
+    t = np.asarray(timestamps_ns, np.int64)
+    y = np.asarray(steering, np.float64)
+    if sigma_s <= 0 or len(y) == 0:
+        return y.copy()
+    if np.any(np.diff(t) < 0):
+        raise ValueError("timestamps must be non-decreasing")
+    sec = (t - t[0]) / 1e9
+    ok = ~np.isnan(y)
+    lo = np.searchsorted(sec, sec - 3 * sigma_s, "left")
+    hi = np.searchsorted(sec, sec + 3 * sigma_s, "right")
+    out = np.full(len(y), np.nan)
+    for i in np.nonzero(ok)[0]:  # windows of a few dozen frames: a loop is cheap next to decoding
+        w = np.exp(-0.5 * ((sec[lo[i] : hi[i]] - sec[i]) / sigma_s) ** 2) * ok[lo[i] : hi[i]]
+        out[i] = float(np.dot(w, np.nan_to_num(y[lo[i] : hi[i]])) / w.sum())
+    return out
+
+
 def recording_samples(
     rec,
     roi,
@@ -265,13 +290,15 @@ def recording_samples(
     segment_s: float | None = None,
     curve_bins: int = 10,
     curve_max_ratio: float = 8.0,
+    smooth_s: float = 0.0,
 ) -> SampleSet:
     """Samples from one log: each 10 fps frame as recorded, `augment_per_frame` randomly shifted and
     rotated views (flat-ground viewpoint transform, label corrected to return in 2 s), and each
     side camera (topic -> lateral offset in metres, right positive) as a fixed shift.
 
     Frames without a steering value are skipped. `segment_s` gives each segment of the log its own
-    group so a single long log can still be split for validation.
+    group so a single long log can still be split for validation. `smooth_s` smooths the steering
+    in time first (`smooth_steering`).
     """
     from pilotnet.model.preprocess import to_network_input
     from pilotnet.training.augment import AugmentRange, corrected_steering, viewpoint_transform
@@ -279,7 +306,7 @@ def recording_samples(
     aug = augment_range or AugmentRange()
     cam = camera or camera_of(rec)
     rng = np.random.default_rng([seed, 0x5A4D])
-    steering = np.asarray(rec.steering, np.float64)
+    steering = smooth_steering(rec.timestamps_ns, rec.steering, smooth_s)
     idx = sample_at_fps(rec.timestamps_ns, fps)
     idx = idx[~np.isnan(steering[idx])]
     speeds = frame_speeds(rec, idx, default_speed_mps)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -163,3 +165,32 @@ def test_camera_of_a_log_without_calibration_guesses_a_60_degree_lens(tmp_path):
         cam = camera_of(rec, pitch_rad=0.1)
     assert cam.fx == pytest.approx(80 / _m.tan(_m.radians(30)))
     assert (cam.cx, cam.cy, cam.mount_height_m, cam.pitch_rad) == (80, 45, 1.4, 0.1)
+
+
+def test_smoothed_steering_spreads_a_keyboard_pulse_by_the_gaussian():
+    """A one-frame pulse at 10 Hz smoothed by sigma 0.1 s: at the pulse 1 / sum(exp(-k^2 / 2))
+    over the 7 frames within 3 sigma, one frame away exp(-1/2) times that; a constant stays."""
+    from pilotnet.training.samples import smooth_steering
+
+    t = np.arange(21, dtype=np.int64) * 100_000_000  # 10 Hz
+    y = np.zeros(21)
+    y[10] = 1.0
+    out = smooth_steering(t, y, 0.1)
+    norm = sum(math.exp(-(k**2) / 2) for k in range(-3, 4))
+    assert out[10] == pytest.approx(1 / norm)
+    assert out[11] == pytest.approx(math.exp(-0.5) / norm)
+    assert out[14] == pytest.approx(0.0) and out[0] == 0.0
+    assert np.allclose(smooth_steering(t, np.full(21, 0.02), 0.3), 0.02)
+    assert np.array_equal(smooth_steering(t, y, 0.0), y)
+
+
+def test_smoothed_steering_leaves_frames_without_a_value_out_of_every_mean():
+    """NaN (a frame with no steering) stays NaN and weighs nothing in its neighbours' means."""
+    from pilotnet.training.samples import smooth_steering
+
+    t = np.arange(9, dtype=np.int64) * 100_000_000
+    y = np.full(9, 0.01)
+    y[4] = np.nan
+    out = smooth_steering(t, y, 0.2)
+    assert np.isnan(out[4])
+    assert np.allclose(np.delete(out, 4), 0.01)
