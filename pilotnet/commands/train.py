@@ -178,8 +178,8 @@ def _add_data_options(p: argparse.ArgumentParser) -> None:
         default=0.0,
         metavar="S",
         help="smooth the logged steering in time by a Gaussian of S seconds before training and "
-        "validating on it (keyboard logs steer in pulses of full lock and zeros; 0.3 suits "
-        "them); default 0: as recorded",
+        "validating on it (keyboard logs steer in pulses of full lock and zeros); default 0: "
+        "as recorded",
     )
     p.add_argument("--roi", default=None, help="ROI 'left,top,width,height' (default: the log's)")
     p.add_argument(
