@@ -126,10 +126,17 @@ def row_tables(
         )
 
         def at(x, integ=integ, d0=d[0]):
-            f = np.clip((x - d0) / MASTER_RES_M, 0, len(integ) - 1.000001)
+            f = (x - d0) / MASTER_RES_M
+            np.clip(f, 0, len(integ) - 1.000001, out=f)
             i = f.astype(np.int64)
             frac = (f - i)[:, None]
-            return integ[i] * (1 - frac) + integ[i + 1] * frac  # (n, 4)
+            # take() gathers whole rows several times faster than integ[i]; the same numbers.
+            lo = integ.take(i, axis=0)
+            lo *= 1 - frac
+            hi = integ.take(i + 1, axis=0)
+            hi *= frac
+            lo += hi
+            return lo  # (n, 4)
 
         mean = (at(ds + half) - at(ds - half)) / (2 * half)[:, None]
         k = np.clip(np.rint((ds - d[0]) / MASTER_RES_M).astype(np.int64), 0, len(d) - 1)
