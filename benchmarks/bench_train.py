@@ -1,11 +1,12 @@
-"""Cost of a training step with and without keeping freed memory in the C allocator, in one run.
+"""Cost of a training step per C allocator setting and conv memory layout, in one run.
 
 Trains the shipped recipe's step (batch 64, mirror, colour jitter, activation penalty) for a few
-hundred steps on random frames, once per allocator setting, each in a fresh process (the setting
+hundred steps on random frames, once per setting, each in a fresh process (the allocator setting
 is process-wide and cannot be undone), and prints a Markdown table: milliseconds per step (wall
 and CPU), the share of that CPU spent in the kernel, minor page faults per step, the peak memory
-and the ratio to glibc's defaults. Every run must end with the same weights: the setting moves
-memory, never a number.
+and the ratio to glibc's defaults. Runs of one memory layout must end with the same weights (the
+allocator moves memory, never a number); channels-last (NHWC) differs from NCHW only by float
+rounding, and the script prints the largest weight difference between the two.
 
     python benchmarks/bench_train.py [--steps 300] [--samples 6000]
 """
@@ -21,15 +22,17 @@ import sys
 import tempfile
 import time
 
+# name: (bytes kept at the heap's top or None for glibc's defaults, channels-last)
 SETTINGS = {
-    "glibc defaults": None,
-    "keep freed memory, 64 MB at the heap's top (the explorer's)": 64 * 2**20,
-    "keep freed memory, 256 MB at the heap's top": 256 * 2**20,
-    "keep freed memory, 1 GB at the heap's top": 2**30,
+    "glibc defaults, NCHW": (None, False),
+    "keep freed memory, 64 MB at the heap's top (the explorer's), NCHW": (64 * 2**20, False),
+    "keep freed memory, 256 MB at the heap's top, NCHW": (256 * 2**20, False),
+    "keep freed memory, 1 GB at the heap's top, NCHW": (2**30, False),
+    "**keep freed memory, 256 MB, channels-last** (`pilotnet train`)": (256 * 2**20, True),
 }
 
 
-def run_one(trim: int | None, steps: int, samples: int) -> dict:
+def run_one(trim: int | None, channels_last: bool, steps: int, samples: int, dump: str) -> dict:
     """Train in this process (a fresh one) and report its cost and a hash of the weights."""
     import numpy as np
     import torch
@@ -48,7 +51,7 @@ def run_one(trim: int | None, steps: int, samples: int) -> dict:
     val = SampleSet(inputs[:64], labels[:64], torch.ones(64), np.zeros(64, np.int64), ["random"])
     cfg = TrainConfig(
         steps=steps, batch_size=64, activation_l1=0.3, mirror=True, photometric=0.2,
-        eval_every=steps, checkpoint_every_s=1e9,
+        eval_every=steps, checkpoint_every_s=1e9, channels_last=channels_last,
     )  # fmt: skip
     before = resource.getrusage(resource.RUSAGE_SELF)
     t0 = time.perf_counter()
@@ -57,8 +60,10 @@ def run_one(trim: int | None, steps: int, samples: int) -> dict:
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_SELF)
     digest = hashlib.sha256()
-    for v in res.model.state_dict().values():
-        digest.update(v.numpy().tobytes())
+    weights = {k: v.numpy() for k, v in res.model.state_dict().items()}
+    for v in weights.values():
+        digest.update(v.tobytes())
+    np.savez(dump, **weights)
     user, system = after.ru_utime - before.ru_utime, after.ru_stime - before.ru_stime
     return {
         "wall_ms": 1000 * wall / steps,
@@ -75,20 +80,25 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--samples", type=int, default=6000)
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--dump", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child is not None:
-        trim = None if args.child == "none" else int(args.child)
-        print(json.dumps(run_one(trim, args.steps, args.samples)))
+        trim_s, layout = args.child.split(",")
+        trim = None if trim_s == "none" else int(trim_s)
+        print(json.dumps(run_one(trim, layout == "nhwc", args.steps, args.samples, args.dump)))
         return
-    rows = {}
-    for name, trim in SETTINGS.items():
+    rows, dumps = {}, {}
+    tmp = tempfile.TemporaryDirectory()
+    for k, (name, (trim, channels_last)) in enumerate(SETTINGS.items()):
         cmd = [sys.executable, __file__, "--steps", str(args.steps), "--samples", str(args.samples)]
+        dumps[name] = f"{tmp.name}/{k}.npz"
+        child = f"{'none' if trim is None else trim},{'nhwc' if channels_last else 'nchw'}"
         out = subprocess.run(
-            [*cmd, "--child", "none" if trim is None else str(trim)],
+            [*cmd, "--child", child, "--dump", dumps[name]],
             check=True, capture_output=True, text=True,
         )  # fmt: skip
         rows[name] = json.loads(out.stdout.strip().splitlines()[-1])
-    base = rows["glibc defaults"]
+    base = rows["glibc defaults, NCHW"]
     print(
         f"{args.steps} steps of 64 on {args.samples} random frames, 2 threads, one process each\n"
     )
@@ -103,8 +113,21 @@ def main() -> None:
             f"{r['faults']:.0f} | {r['peak_mb']:.0f} | {r['wall_ms'] / base['wall_ms']:.2f} | "
             f"{r['weights']} |"
         )
-    same = len({r["weights"] for r in rows.values()}) == 1
-    print(f"\nweights equal in every run: {same}")
+    import numpy as np
+
+    same = True
+    for layout in (False, True):
+        hashes = {r["weights"] for n, r in rows.items() if SETTINGS[n][1] == layout}
+        same &= len(hashes) == 1
+    print(f"\nweights equal in every run of one layout: {same}")
+    nchw, nhwc = (next(dumps[n] for n, (_, cl) in SETTINGS.items() if cl == v) for v in (0, 1))
+    with np.load(nchw) as a, np.load(nhwc) as b:
+        diff = max(float(np.abs(a[k] - b[k]).max()) for k in a.files)
+        scale = max(float(np.abs(a[k]).max()) for k in a.files)
+    print(
+        f"largest weight difference, channels-last against NCHW: {diff:.2e} (largest weight {scale:.2f})"
+    )
+    tmp.cleanup()
     if not same:
         sys.exit("the allocator setting changed the trained weights")
 

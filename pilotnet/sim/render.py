@@ -81,6 +81,23 @@ _NORMALS = np.array([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [
 _TOP = 5
 
 
+# A tree's shadow and trunk foot: ten points on the unit circle, (10, 2).
+_RING = np.stack(
+    [
+        np.cos(np.linspace(0, 2 * np.pi, 10, endpoint=False)),
+        np.sin(np.linspace(0, 2 * np.pi, 10, endpoint=False)),
+    ],
+    -1,
+)
+
+
+def _fixed_point(uv: np.ndarray) -> np.ndarray:
+    """(N, 2) float pixel coordinates -> (N, 1, 2) int32 in fillPoly's fixed point (clipped)."""
+    uv = np.clip(uv, -1e4, 1e4)
+    uv *= _ONE
+    return np.rint(uv, out=uv).astype(np.int32)[:, None]
+
+
 def _clip_near(poly: np.ndarray, near: float = NEAR_M) -> np.ndarray:
     """Sutherland-Hodgman clip of a (N, 3) camera-space polygon against the plane z = near."""
     out = []
@@ -520,25 +537,38 @@ class Renderer:
         ce = math.cos(li.sun_elevation)
         return np.array([math.cos(a) * ce, math.sin(a) * ce, math.sin(li.sun_elevation)])
 
-    def _ground_poly(self, pts_xy: np.ndarray) -> np.ndarray | None:
-        """(N, 2) convex ground polygon in the car frame -> fixed-point pixel polygon (row0 at 0)."""
-        # Built in place: this runs for every shadow of every frame, where np.c_, np.stack and
-        # np.clip's wrapper cost more than the arithmetic (the numbers are the same).
+    def _ground_polys(self, hulls: list[np.ndarray]) -> list[np.ndarray | None]:
+        """(N, 2) convex ground polygons in the car frame -> fixed-point pixel polygons (row0 at 0);
+        None for one wholly behind the near plane."""
+        # All of a frame's shadow polygons in one projection: polygon by polygon, numpy's cost per
+        # call was more than the arithmetic. Each row's numbers are the same either way.
         cam = self.camera
-        pts = np.empty((len(pts_xy), 3))
-        pts[:, :2] = pts_xy
+        sizes = [len(h) for h in hulls]
+        ends = np.cumsum(sizes).tolist()
+        pts = np.empty((ends[-1] if ends else 0, 3))
+        pts[:, :2] = np.concatenate(hulls) if hulls else np.zeros((0, 2))
         pts[:, 2] = -cam.mount_height_m
-        pc = pts @ self._cam_rot.T
-        if (pc[:, 2] < NEAR_M).any():
-            pc = _clip_near(pc)
-            if len(pc) < 3:
-                return None
+        pc = pts @ self._cam_rot.T  # (N, 3) camera frame
+        behind = pc[:, 2] < NEAR_M
+        z = np.where(behind, 1.0, pc[:, 2])  # rows behind are clipped below, never divided here
         uv = np.empty((len(pc), 2))
-        uv[:, 0] = cam.cx + cam.fx * pc[:, 0] / pc[:, 2]
-        uv[:, 1] = cam.cy + cam.fy * pc[:, 1] / pc[:, 2] - self.row0
-        np.clip(uv, -1e4, 1e4, out=uv)
-        uv *= _ONE
-        return np.rint(uv, out=uv).astype(np.int32)[:, None]
+        uv[:, 0] = cam.cx + cam.fx * pc[:, 0] / z
+        uv[:, 1] = cam.cy + cam.fy * pc[:, 1] / z - self.row0
+        fixed = _fixed_point(uv)  # (N, 1, 2)
+        out: list[np.ndarray | None] = []
+        for a, b in zip([0, *ends[:-1]], ends, strict=True):
+            if not behind[a:b].any():
+                out.append(fixed[a:b])
+                continue
+            clipped = _clip_near(pc[a:b])
+            if len(clipped) < 3:
+                out.append(None)
+                continue
+            uvc = np.empty((len(clipped), 2))
+            uvc[:, 0] = cam.cx + cam.fx * clipped[:, 0] / clipped[:, 2]
+            uvc[:, 1] = cam.cy + cam.fy * clipped[:, 1] / clipped[:, 2] - self.row0
+            out.append(_fixed_point(uvc))
+        return out
 
     def _draw_shadows(self, mask: np.ndarray, scene: dict | None) -> None:
         if scene is None:
@@ -550,21 +580,15 @@ class Renderer:
         along = sun[:2] / max(sun[2], 0.3)
         cast = int(255 * min(1.0, li.shadow / 0.5))
         contact = max(cast, 150)
-        ring = np.stack(
-            [
-                np.cos(np.linspace(0, 2 * np.pi, 10, endpoint=False)),
-                np.sin(np.linspace(0, 2 * np.pi, 10, endpoint=False)),
-            ],
-            -1,
-        )
+        polys: list[tuple[np.ndarray, int]] = []
         for th, x, y, yaw, dist, _, _ in scene["items"]:
             if dist > _SHADOW_M:
                 continue
             if th.kind in ("tree", "bush"):
                 r, hgt = th.size[0], th.size[2]
                 zc = hgt - 0.85 * r if th.kind == "tree" else 0.5 * hgt
-                pts = np.concatenate([ring * r + [x, y] - zc * along, ring * 0.3 + [x, y]])
-                polys = [(pts, cast)]
+                pts = np.concatenate([_RING * r + [x, y] - zc * along, _RING * 0.3 + [x, y]])
+                polys.append((pts, cast))
             else:
                 L, Wd, Hh = th.size
                 c, s = math.cos(yaw), math.sin(yaw)
@@ -572,47 +596,42 @@ class Renderer:
                     [[-L / 2, -Wd / 2], [L / 2, -Wd / 2], [L / 2, Wd / 2], [-L / 2, Wd / 2]]
                 )
                 foot = foot @ np.array([[c, s], [-s, c]]) + [x, y]
-                polys = [
-                    (np.concatenate([foot, foot - 0.85 * Hh * along]), cast),
-                    (foot * 1.0, contact),
-                ]
-            for pts, value in polys:
-                if value <= 0:
-                    continue
-                hull = cv2.convexHull(pts.astype(np.float32))[:, 0, :]
-                poly = self._ground_poly(hull.astype(np.float64))
-                if poly is not None:
-                    cv2.fillPoly(mask, [poly], value, cv2.LINE_AA, _SHIFT)
+                polys += [(np.concatenate([foot, foot - 0.85 * Hh * along]), cast), (foot, contact)]
+        polys = [(pts, value) for pts, value in polys if value > 0]
+        hulls = [cv2.convexHull(p.astype(np.float32))[:, 0, :].astype(np.float64) for p, _ in polys]
+        for poly, (_, value) in zip(self._ground_polys(hulls), polys, strict=True):
+            if poly is not None:
+                cv2.fillPoly(mask, [poly], value, cv2.LINE_AA, _SHIFT)
 
     def _draw_scene(self, img: np.ndarray, lab: np.ndarray | None, scene: dict | None) -> None:
         if scene is None:
             return
         cam = self.camera
         H, W = cam.height, cam.width
+        if "uv" in scene:  # else nothing but bushes: canopies, no boxes
+            uv, z, face_front = scene["uv"], scene["z"], scene["face_front"]  # (B, 8, 2), (B, 8)
+            # The per-box tests and fixed-point corners for all the frame's boxes at once: box by
+            # box, numpy's cost per call was most of a busy frame's drawing time.
+            front = z > NEAR_M  # (B, 8)
+            all_front = front.all(1)
+            lo_uv, hi_uv = uv.min(1), uv.max(1)  # (B, 2)
+            outside = (hi_uv[:, 0] < 0) | (lo_uv[:, 0] > W) | (hi_uv[:, 1] < 0) | (lo_uv[:, 1] > H)
+            tiny = (hi_uv - lo_uv).max(1) < 0.4
+            skip = (~front.any(1) | (all_front & (outside | tiny))).tolist()
+            fixed = np.round(uv * _ONE).astype(np.int32)  # (B, 8, 2)
+            faces = [np.nonzero(row)[0].tolist() for row in scene["visible"] & scene["face_any"]]
+            rgb = scene["rgb"].tolist()  # (B, 6, 3) as lists: cv2 takes a colour as a sequence
         for th, x, y, _yaw, dist, b0, b1 in scene["items"]:
+            label = int(Label.VEGETATION if th.kind in ("tree", "bush") else Label.VEHICLE)
             # Within a thing, far boxes first (a construction vehicle's counterweight, its bucket).
-            depth = scene["z"][b0:b1].mean(1) if b1 > b0 else ()
-            for b in b0 + np.argsort(-np.asarray(depth), kind="stable"):
-                uvb = scene["uv"][b]
-                zb = scene["z"][b]
-                if (zb <= NEAR_M).all():
+            depth = z[b0:b1].mean(1) if b1 > b0 else ()
+            for b in (b0 + np.argsort(-np.asarray(depth), kind="stable")).tolist():
+                if skip[b]:
                     continue
-                label = Label.VEGETATION if th.kind in ("tree", "bush") else Label.VEHICLE
-                all_front = bool((zb > NEAR_M).all())
-                if all_front:
-                    lo_uv, hi_uv = uvb.min(0), uvb.max(0)
-                    if hi_uv[0] < 0 or lo_uv[0] > W or hi_uv[1] < 0 or lo_uv[1] > H:
-                        continue
-                    if (hi_uv - lo_uv).max() < 0.4:
-                        continue
-                    fixed = np.round(uvb * _ONE).astype(np.int32)
-                for f in np.nonzero(scene["visible"][b] & scene["face_any"][b])[0]:
-                    if scene["face_front"][b, f]:
-                        poly = (
-                            fixed[_FACES[f]][:, None]
-                            if all_front
-                            else np.round(uvb[_FACES[f]] * _ONE).astype(np.int32)[:, None]
-                        )
+                box_front = bool(all_front[b])
+                for f in faces[b]:
+                    if face_front[b, f]:
+                        poly = fixed[b, _FACES[f]][:, None]
                     else:
                         pc = _clip_near(scene["pc"][b, _FACES[f]])
                         if len(pc) < 3:
@@ -625,12 +644,12 @@ class Renderer:
                             -1,
                         )
                         poly = np.round(np.clip(uvc, -1e4, 1e4) * _ONE).astype(np.int32)[:, None]
-                    cv2.fillPoly(img, [poly], scene["rgb"][b, f].tolist(), cv2.LINE_AA, _SHIFT)
-                    if lab is not None and not all_front:
-                        cv2.fillPoly(lab, [poly], int(label), cv2.LINE_8, _SHIFT)
-                if lab is not None and all_front:
-                    hull = cv2.convexHull(fixed)
-                    cv2.fillPoly(lab, [hull], int(label), cv2.LINE_8, _SHIFT)
+                    cv2.fillPoly(img, [poly], rgb[b][f], cv2.LINE_AA, _SHIFT)
+                    if lab is not None and not box_front:
+                        cv2.fillPoly(lab, [poly], label, cv2.LINE_8, _SHIFT)
+                if lab is not None and box_front:
+                    hull = cv2.convexHull(fixed[b])
+                    cv2.fillPoly(lab, [hull], label, cv2.LINE_8, _SHIFT)
             if th.kind in ("tree", "bush"):
                 self._draw_canopy(img, lab, th, x, y, dist, scene["sun"])
 

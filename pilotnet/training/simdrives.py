@@ -116,8 +116,6 @@ def world_samples(
     passes each view through JPEG as recordings store them (None: not); `noise` is the
     renderer's sensor noise.
     """
-    import cv2
-
     from pilotnet.sim.render import Renderer
 
     aug = augment or AugmentRange()
@@ -138,12 +136,7 @@ def world_samples(
         frames = []
         for d, psi, kind in poses:
             img = renderer.render(world.pose(s_k, d, psi), s_k, t, labels=False).image
-            if jpeg_quality:
-                ok, buf = cv2.imencode(
-                    ".jpg", img[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality]
-                )
-                img = np.asarray(cv2.imdecode(buf, cv2.IMREAD_COLOR))[..., ::-1]
-            frames.append(img)
+            frames.append(jpeg_roi(img, jpeg_quality, roi))
             labels.append(lane_label(kappa, d, psi, v))
             views.append(kind)
         inputs.append(to_network_input(frames, roi).round().clamp(0, 255).to(torch.uint8))
@@ -287,14 +280,35 @@ def closed_loop(
 # --- DAgger: the states the model drives into, labelled by the driver ----------------------------
 
 
-def _jpeg(img: np.ndarray, quality: int | None) -> np.ndarray:
-    """The image after a JPEG round trip, as recordings store frames (None: unchanged)."""
+def jpeg_rows(height: int, width: int, roi: Roi) -> tuple[int, int]:
+    """The rows [top, bottom) of a frame whose JPEG round trip decides the ROI's pixels exactly.
+
+    JPEG codes 16x16 blocks on their own (with 4:2:0 chroma), but the decoder's chroma upsampling
+    reads the neighbouring chroma row on each side, so the band is the ROI widened by that row
+    and rounded out to the 16-row block grid of the whole frame.
+    """
+    _, y0, _, y1 = roi.pixels(width, height)
+    top = max(0, (y0 // 2 - 1) * 2) // 16 * 16
+    bottom = -(-((y1 - 1) // 2 + 2) * 2 // 16) * 16
+    return top, min(height, bottom)
+
+
+def jpeg_roi(img: np.ndarray, quality: int | None, roi: Roi) -> np.ndarray:
+    """The frame with the rows the ROI reads passed through JPEG as recordings store frames (None:
+    unchanged); the ROI's pixels are those of the whole frame's round trip, bit for bit, at two
+    thirds of its cost, and the other rows are left as rendered (the network never reads them)."""
     if not quality:
         return img
     import cv2
 
-    ok, buf = cv2.imencode(".jpg", img[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
-    return np.asarray(cv2.imdecode(buf, cv2.IMREAD_COLOR))[..., ::-1]
+    top, bottom = jpeg_rows(img.shape[0], img.shape[1], roi)
+    band = np.ascontiguousarray(img[top:bottom, :, ::-1])  # (rows, W, 3) BGR
+    ok, buf = cv2.imencode(".jpg", band, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    out = img.copy()
+    out[top:bottom] = np.asarray(cv2.imdecode(buf, cv2.IMREAD_COLOR))[..., ::-1]
+    return out
 
 
 @torch.no_grad()
@@ -320,7 +334,7 @@ def driven_samples(
     while not sim.done:
         assert step.frame is not None  # the simulation renders
         if k % every == 0:
-            img = _jpeg(step.frame, jpeg_quality)
+            img = jpeg_roi(step.frame, jpeg_quality, roi)
             inputs.append(to_network_input(img, roi).round().clamp(0, 255).to(torch.uint8))
             labels.append(
                 lane_label(

@@ -62,6 +62,11 @@ class TrainConfig:
     checkpoint_every_s: float = 60.0  # wall time between checkpoints
     label_scale: float = 64.0  # the network trains on 1/r * scale (see `fold_output_scale`)
     shuffle_labels: bool = False  # permute the training labels (data-randomisation test)
+    # Train with the conv tensors in channels-last (NHWC) memory: oneDNN's CPU convolutions work
+    # in that layout, and fed NCHW they reorder every tensor on every call, forward and backward
+    # (benchmarks/bench_train.py). The same network and arithmetic up to float rounding; the
+    # files written hold ordinary contiguous tensors either way.
+    channels_last: bool = True
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -194,7 +199,7 @@ def fold_output_scale(model: PilotNet, factor: float) -> PilotNet:
 
 def exported(model: PilotNet, scale: float) -> PilotNet:
     """A copy of a model in training units that predicts 1/r in 1/m, in eval mode."""
-    out = copy.deepcopy(model)
+    out = copy.deepcopy(model).to(memory_format=torch.contiguous_format)  # files hold NCHW
     return fold_output_scale(out, 1.0 / scale).eval()
 
 
@@ -311,6 +316,8 @@ def _start(
     """A fresh run, or the one in out/checkpoint.pt; and the step it starts at."""
     torch.manual_seed(cfg.seed)
     model = PilotNet(model_config)
+    if cfg.channels_last:
+        model = model.to(memory_format=torch.channels_last)  # before the optimizer sees it
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     prov = {"train_samples": len(train_set), "val_samples": len(val_set), **(provenance or {})}
     run = _Run(model, opt, cfg, out, roi, prov)
@@ -330,6 +337,8 @@ def _step(run: _Run, train_set: SampleSet, weights: torch.Tensor, loss_fn: nn.Mo
         group["lr"] = lr_at(step, cfg)
     idx = batch_indices(weights, cfg.batch_size, cfg.seed, step)
     x, y = make_batch(train_set, idx, cfg.mirror, cfg.seed, step, cfg.photometric)
+    if cfg.channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)  # (B, 3, 66, 200), NHWC in memory
     if cfg.activation_l1 > 0:
         pred, maps = model.forward_with_features(x)
         penalty = activation_penalty(maps, cfg.activation_l1)

@@ -12,6 +12,7 @@ pytest.importorskip("pilotnet.sim.render")
 
 from app_helpers import Constant  # noqa: E402
 
+from pilotnet.model.roi import Roi  # noqa: E402
 from pilotnet.sim.camera import Camera  # noqa: E402
 from pilotnet.sim.road import Centreline  # noqa: E402
 from pilotnet.sim.world import Lighting, RoadStyle, World  # noqa: E402
@@ -100,3 +101,55 @@ def test_capped_samples_are_spread_over_the_whole_drive():
     assert len(picked) == 5 and picked[0] == every[0] and picked[-1] == every[-1]
     assert np.all(np.isin(picked, every))
     assert len(sample_positions(w, 10.0, 10**6)) == len(every)
+
+
+def _jpeg_round_trip(img: np.ndarray, quality: int = 90) -> np.ndarray:
+    """The whole frame through JPEG, as a recording stores it (the reference)."""
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", img[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
+    assert ok
+    return np.asarray(cv2.imdecode(buf, cv2.IMREAD_COLOR))[..., ::-1]
+
+
+@pytest.mark.parametrize(
+    "roi",
+    [
+        Camera().default_roi(),
+        Roi(left=0.0, top=0.0, width=1.0, height=0.4),  # the frame's first row
+        Roi(left=0.1, top=0.5123, width=0.8, height=0.4877),  # to the last row
+        Roi(left=0.0, top=0.21, width=1.0, height=0.33),
+    ],
+)
+def test_a_jpeg_band_gives_the_roi_of_the_whole_frames_round_trip_bit_for_bit(roi):
+    """`jpeg_roi` codes only the rows the ROI depends on; its ROI pixels are those of the whole
+    frame's round trip, on rendered frames and on noise (where every block's chroma differs)."""
+    from pilotnet.sim.render import Renderer
+    from pilotnet.sim.scenarios import make_world
+    from pilotnet.training.simdrives import jpeg_roi, jpeg_rows
+
+    cam = Camera(width=640, height=360)
+    w = make_world("marked-lanes-cars-crosswalk", 4, 300.0)
+    r = Renderer(w, cam)
+    frames = [r.render(w.pose(s, 0.4, 0.03), s, labels=False).image for s in (40.0, 120.0, 200.0)]
+    frames.append(np.random.default_rng(0).integers(0, 256, (360, 640, 3), dtype=np.uint8))
+    x0, y0, x1, y1 = roi.pixels(640, 360)
+    top, bottom = jpeg_rows(360, 640, roi)
+    assert top % 16 == 0 and top <= y0 and y1 <= bottom <= 360
+    if roi == Camera().default_roi():
+        assert (top, bottom) == (112, 352)  # 240 of the 360 rows coded
+    for img in frames:
+        whole = _jpeg_round_trip(img)
+        band = jpeg_roi(img, 90, roi)
+        assert np.array_equal(band[y0:y1, x0:x1], whole[y0:y1, x0:x1])
+        assert np.array_equal(band[:top], img[:top]) and np.array_equal(band[bottom:], img[bottom:])
+    assert jpeg_roi(frames[0], None, roi) is frames[0]
+
+
+def test_a_jpeg_band_without_the_upsampling_margin_would_differ():
+    """The margin of one chroma row is needed: a band cut at the ROI's own 16-row block edge
+    changes its first rows (so the exactness test above can fail)."""
+    img = np.random.default_rng(1).integers(0, 256, (360, 640, 3), dtype=np.uint8)
+    whole = _jpeg_round_trip(img)
+    cut = _jpeg_round_trip(np.ascontiguousarray(img[128:336]))
+    assert not np.array_equal(cut, whole[128:336])

@@ -65,6 +65,27 @@ def test_same_seed_same_weights_and_resume_is_exact(tmp_path):
     assert a.history[-1]["val_loss"] == b.history[-1]["val_loss"]
 
 
+def test_channels_last_training_is_the_same_run_up_to_float_rounding(tmp_path):
+    """The NHWC memory layout (the default, for oneDNN's speed) trains the same network: after 12
+    steps its weights are those of an NCHW run to float rounding, and every file it writes holds
+    ordinary contiguous (NCHW) tensors."""
+    tr, va = bar_samples(48, 0), bar_samples(8, 1, group=1)
+    kw = dict(steps=12, mirror=True, photometric=0.2, activation_l1=0.1)
+    nhwc = train(tr, va, tmp_path / "nhwc", small_cfg(**kw), progress=False)
+    nchw = train(tr, va, tmp_path / "nchw", small_cfg(channels_last=False, **kw), progress=False)
+    assert TrainConfig().channels_last
+    a, b = nhwc.model.state_dict(), nchw.model.state_dict()
+    moved = max(float((a[k] - tr_k).abs().max()) for k, tr_k in b.items())
+    assert 0 <= moved < 1e-4
+    for name in ("model.pt", "checkpoint.pt"):
+        blob = torch.load(tmp_path / "nhwc" / name, weights_only=True)
+        for k, v in blob["state_dict"].items():
+            assert v.is_contiguous(), (name, k)
+    saved = torch.load(tmp_path / "nhwc" / "model.pt", weights_only=True)["state_dict"]
+    assert all(torch.equal(saved[k], v) for k, v in a.items())  # the file is this run's model
+    assert all(v.is_contiguous() for v in a.values())
+
+
 def test_different_seed_gives_different_weights(tmp_path):
     """The seed is really used (initialisation and batches)."""
     tr, va = bar_samples(24, 0), bar_samples(8, 1, group=1)
