@@ -96,6 +96,14 @@ def register(subparsers) -> None:
         "depends on the data: too strong silences layers (a warning says so)",
     )
     p.add_argument(
+        "--init",
+        default=None,
+        metavar="MODEL",
+        help="start from this PilotNet checkpoint's weights instead of random ones (fine-tuning: "
+        "'shipped' for the package's road-world model); the new model reads the ROI of the "
+        "training data",
+    )
+    p.add_argument(
         "--shuffle-labels",
         action="store_true",
         help="train on the frames with their steering labels permuted (seeded by --seed): the "
@@ -238,6 +246,7 @@ def run(args: argparse.Namespace) -> int:
         mirror=args.mirror,
         activation_l1=args.activation_l1,
         shuffle_labels=args.shuffle_labels,
+        init_from=_init_path(args.init),
     )
     if args.shuffle_labels:
         print("shuffled labels: this model learns no steering (data-randomisation check only)")
@@ -248,6 +257,8 @@ def run(args: argparse.Namespace) -> int:
         if any(_same_file(out / name, p) for p in inputs):
             raise PilotNetError(f"{out / name}: is one of the recordings; choose another --out")
     train_set, val_set, roi, prov = load_training_data(args)
+    if cfg.init_from:
+        prov["initialised_from"] = {"file": cfg.init_from, "sha256": _sha256(cfg.init_from)}
     print(
         f"training on {len(train_set)} samples ({len(set(train_set.groups.tolist()))} groups), "
         f"validating on {len(val_set)} ({len(set(val_set.groups.tolist()))} groups); "
@@ -280,6 +291,24 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _init_path(name: str | None) -> str:
+    """The checkpoint --init names ('' for none), refused at once if it cannot be trained from."""
+    from pilotnet.model.checkpoint import SHIPPED_MODEL, load_checkpoint
+
+    if not name:
+        return ""
+    path = SHIPPED_MODEL if name == "shipped" else Path(name)
+    load_checkpoint(path)  # a one-line CheckpointError for a missing, foreign or imported file
+    return str(path.resolve())
+
+
+def _sha256(path: str) -> str:
+    import hashlib
+
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
 def _same_file(a: Path, b: Path) -> bool:
     import os
 
@@ -292,6 +321,10 @@ def _ship(args: argparse.Namespace) -> int:
     if getattr(args, "shuffle_labels", False):
         raise PilotNetError(
             "--shuffle-labels trains a sanity-check model on given recordings, not --ship"
+        )
+    if getattr(args, "init", None):
+        raise PilotNetError(
+            "--ship trains the shipped model from random weights; --init is not used"
         )
     from dataclasses import replace
 

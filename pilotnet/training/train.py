@@ -67,6 +67,9 @@ class TrainConfig:
     # (benchmarks/bench_train.py). The same network and arithmetic up to float rounding; the
     # files written hold ordinary contiguous tensors either way.
     channels_last: bool = True
+    # Start from this PilotNet checkpoint's weights instead of a random initialisation
+    # (fine-tuning; "" for none). A resume checks it like the other settings.
+    init_from: str = ""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -327,7 +330,21 @@ def _start(
         fold_output_scale(
             model, cfg.label_scale
         )  # the file holds 1/m weights; train in scaled units
+    elif cfg.init_from:
+        _initialise_from(model, Path(cfg.init_from))
+        fold_output_scale(model, cfg.label_scale)  # 1/m weights, like a resume's
     return run, run.step
+
+
+def _initialise_from(model: PilotNet, path: Path) -> None:
+    """Copy a PilotNet checkpoint's weights into `model`; CheckpointError if its layers differ."""
+    start = load_checkpoint(path).model
+    if start.config != model.config:
+        raise CheckpointError(
+            f"{path}: its network ({start.config}) is not the one trained here ({model.config}); "
+            "cannot start from it"
+        )
+    model.load_state_dict(start.state_dict())
 
 
 def _step(run: _Run, train_set: SampleSet, weights: torch.Tensor, loss_fn: nn.Module) -> float:
@@ -464,7 +481,8 @@ def _restore(path: Path, model: PilotNet, opt: torch.optim.Optimizer, cfg: Train
     if "optimizer" not in extra or "step" not in extra:
         raise CheckpointError(f"{path}: has no training state to resume from")
     saved = extra.get("train_config", {})
-    for key in ("batch_size", "seed", "lr", "steps", "mirror", "label_scale", "shuffle_labels"):
+    checked = ("batch_size", "seed", "lr", "steps", "mirror", "label_scale", "shuffle_labels")
+    for key in (*checked, "init_from"):
         if key in saved and saved[key] != getattr(cfg, key):
             raise CheckpointError(
                 f"{path}: was trained with {key}={saved[key]!r}, not {getattr(cfg, key)!r}; "

@@ -138,3 +138,38 @@ def test_replace_shipped_keeps_the_old_file_beside_it(tmp_path, tiny_recipe, fak
 def test_replace_shipped_without_ship_is_refused(capsys):
     assert main(["train", str(DRIVE), "--replace-shipped"]) == 1
     assert "--replace-shipped goes with --ship" in capsys.readouterr().err
+
+
+def test_init_fine_tunes_from_a_checkpoint_and_records_it(tmp_path, capsys):
+    """--init starts from a model's weights: with lr 0 the trained model is that model exactly,
+    and its provenance names the file and its hash."""
+    first = tmp_path / "first"
+    args = ["train", str(DRIVE), "--steps", "2", "--augment", "0", "--quiet"]
+    assert main([*args, "--out", str(first)]) == 0
+    start = first / "model.pt"
+    tuned = tmp_path / "tuned"
+    assert main([*args, "--lr", "1e-30", "--init", str(start), "--out", str(tuned)]) == 0
+    a, b = load_checkpoint(start), load_checkpoint(tuned / "model.pt")
+    for (k, va), vb in zip(
+        a.model.state_dict().items(), b.model.state_dict().values(), strict=True
+    ):
+        assert (va - vb).abs().max() < 1e-6, k
+    assert b.provenance["initialised_from"] == {"file": str(start.resolve()), "sha256": sha(start)}
+    # Resuming the tuned run without --init is another run: refused, not silently mixed.
+    assert main([*args, "--lr", "1e-30", "--out", str(tuned)]) == 1
+    assert "init_from" in capsys.readouterr().err
+
+
+def test_init_from_a_file_that_is_not_a_checkpoint_is_one_line(tmp_path, capsys):
+    bad = tmp_path / "weights.pt"
+    bad.write_bytes(b"not a checkpoint")
+    out = tmp_path / "o"
+    code = main(["train", str(DRIVE), "--steps", "2", "--init", str(bad), "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1 and len(err) == 1 and f"{bad}: not a PilotNet checkpoint" in err[0], err
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_init_with_ship_is_refused(capsys):
+    assert main(["train", "--ship", "--init", "shipped"]) == 1
+    assert "--init is not used" in capsys.readouterr().err

@@ -86,6 +86,25 @@ def test_channels_last_training_is_the_same_run_up_to_float_rounding(tmp_path):
     assert all(v.is_contiguous() for v in a.values())
 
 
+def test_init_from_a_network_of_other_layers_is_refused(tmp_path):
+    """Fine-tuning needs the same layers: a checkpoint of another shape is a one-line error."""
+    from pilotnet.model.network import PilotNetConfig
+
+    tr, va = bar_samples(16, 0), bar_samples(8, 1, group=1)
+    train(tr, va, tmp_path / "a", small_cfg(steps=1), progress=False)
+    start = tmp_path / "a" / "model.pt"
+    cfg = small_cfg(steps=1, init_from=str(start))
+    with pytest.raises(CheckpointError, match=r"model\.pt: its network .* is not the one trained"):
+        train(
+            tr,
+            va,
+            tmp_path / "b",
+            cfg,
+            model_config=PilotNetConfig(hidden=(50, 10)),
+            progress=False,
+        )
+
+
 def test_different_seed_gives_different_weights(tmp_path):
     """The seed is really used (initialisation and batches)."""
     tr, va = bar_samples(24, 0), bar_samples(8, 1, group=1)
