@@ -67,6 +67,15 @@ def register(subparsers) -> None:
         help="with --random-roads: repeat the draw of this seed (printed by every draw)",
     )
     p.add_argument(
+        "--roads",
+        type=road_list,
+        default=None,
+        metavar="SCENARIO:SEED,...",
+        help="with --closed-loop: drive these roads, each to its end, reported like a draw "
+        "(e.g. the roads where an earlier model left the lane, from a draw's table: "
+        "mixed-random:2009909187,grass-edge:41)",
+    )
+    p.add_argument(
         "--workers",
         type=int_range(1, 256),
         default=os.cpu_count() or 1,
@@ -170,6 +179,15 @@ def _closed_loop(args: argparse.Namespace, model) -> dict:
 
     if args.road_m is not None and not args.road_m > 2 * simdrives.END_MARGIN_M:
         raise PilotNetError(f"--road-m: {args.road_m:g} m is too short to drive a road")
+    if args.roads:
+        return simdrives.named_roads(
+            model,
+            args.roads,
+            road_m=args.road_m or simdrives.RANDOM_ROAD_M,
+            fps=args.fps,
+            workers=args.workers,
+            progress=not args.quiet,
+        ).to_dict()
     if args.random_roads:
         return simdrives.random_roads(
             model,
@@ -189,6 +207,24 @@ def _closed_loop(args: argparse.Namespace, model) -> dict:
         fps=args.fps,
         progress=not args.quiet,
     ).to_dict()
+
+
+def road_list(text: str) -> list[tuple[str, int]]:
+    """--roads: comma-separated SCENARIO:SEED pairs; argparse's one-line error for a bad one."""
+    from pilotnet.sim.scenarios import SCENARIOS
+
+    roads = []
+    for item in (t.strip() for t in text.split(",")):
+        name, _, num = item.rpartition(":")
+        if name not in SCENARIOS or not num.isdigit():
+            raise argparse.ArgumentTypeError(
+                f"{item!r}: expected SCENARIO:SEED with a scenario of {', '.join(SCENARIOS)} and "
+                "a seed of digits"
+            )
+        roads.append((name, int(num)))
+    if len(roads) > MAX_RANDOM_ROADS:
+        raise argparse.ArgumentTypeError(f"{len(roads)} roads: at most {MAX_RANDOM_ROADS}")
+    return roads
 
 
 def write_text(path: Path, text: str, overwrite: bool) -> None:
@@ -219,6 +255,8 @@ def run(args: argparse.Namespace) -> int:
         raise PilotNetError("--random-roads and --draw-seed go with --closed-loop")
     if args.draw_seed is not None and not args.random_roads:
         raise PilotNetError("--draw-seed goes with --random-roads N")
+    if args.roads and (args.random_roads or not args.closed_loop):
+        raise PilotNetError("--roads goes with --closed-loop, instead of --random-roads")
     model, _label = resolve(args)
     results: dict = {
         "model": str(args.model or "shipped"),

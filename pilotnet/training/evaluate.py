@@ -308,14 +308,17 @@ def spread_markdown(c: dict) -> list[str]:
     if not sp:
         return []
     lines = []
-    if c.get("draw"):
-        d = c["draw"]
+    d = c.get("draw")
+    if d and "draw_seed" in d:
         lines += [
             f"Random draw {d['draw_seed']} (`--draw-seed {d['draw_seed']}` repeats it), "
             f"{c['roads']} roads of {d['road_m']:g} m, seeds: "
             + ", ".join(str(s) for s in c["seeds"]),
             "",
         ]
+    elif d:
+        given = ",".join(f"{n}:{s}" for n, s in zip(c["scenarios"], c["seeds"], strict=True))
+        lines += [f"{c['roads']} given roads of {d['road_m']:g} m (`--roads {given}`)", ""]
     w = sp["worst_road"]
     lines += [
         "| spread over roads | value |",

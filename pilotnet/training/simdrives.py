@@ -493,6 +493,23 @@ def random_roads(
     end, in `workers` processes; the result's `spread` is `road_spread` of its roads."""
     seeds, used = draw_seeds(roads, draw_seed)
     announce(f"random draw {used} (repeat it with --draw-seed {used}): seeds {seeds}")
+    names = [scenarios[k % len(scenarios)] for k in range(roads)]
+    draw = {"draw_seed": used, "seed_min": RANDOM_SEED_MIN, "road_m": float(road_m)}
+    return named_roads(model, list(zip(names, seeds, strict=True)), road_m, fps, workers,
+                       progress, draw)  # fmt: skip
+
+
+def named_roads(
+    model: nn.Module,
+    roads: Sequence[tuple[str, int]],
+    road_m: float = RANDOM_ROAD_M,
+    fps: float = 10.0,
+    workers: int = 1,
+    progress: bool = True,
+    draw: dict | None = None,
+) -> ClosedLoopResult:
+    """Drive the given (scenario, seed) roads, each to its end, in `workers` processes: a draw's
+    roads again (`random_roads`), or the few where a model left the lane, for the next model."""
     model.eval()
     roi = getattr(model, "roi", None)
     if roi is None:
@@ -500,8 +517,8 @@ def random_roads(
 
         roi = Camera().default_roi()
     _WORKER.update(model=model, roi=roi)
-    names = [scenarios[k % len(scenarios)] for k in range(roads)]
-    jobs = [(n, s, float(road_m), float(fps)) for n, s in zip(names, seeds, strict=True)]
+    jobs = [(n, int(s), float(road_m), float(fps)) for n, s in roads]
+    draw = draw or {"road_m": float(road_m)}  # given roads: no draw seed
     try:
         done = _drive_roads(jobs, workers, progress)
     finally:
@@ -517,11 +534,11 @@ def random_roads(
         autonomy=autonomy(interventions, elapsed),
         mean_abs_offset_m=float(off.mean()) if len(off) else math.nan,
         max_abs_offset_m=float(off.max()) if len(off) else math.nan,
-        roads=roads,
-        seeds=seeds,
-        scenarios=names,
+        roads=len(jobs),
+        seeds=[s for _, s, _, _ in jobs],
+        scenarios=[n for n, _, _, _ in jobs],
         fps=fps,
         per_road=per_road,
-        draw={"draw_seed": used, "seed_min": RANDOM_SEED_MIN, "road_m": float(road_m)},
+        draw=draw,
         spread=road_spread(per_road),
     )

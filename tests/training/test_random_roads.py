@@ -133,3 +133,56 @@ def test_draw_seed_without_random_roads_is_a_one_line_error(capsys):
 
     assert main(["evaluate", "--closed-loop", "--draw-seed", "3"]) != 0
     assert "--draw-seed goes with --random-roads" in capsys.readouterr().err
+
+
+def test_roads_by_name_drive_as_they_did_in_their_draw(tmp_path, capsys):
+    """`--roads SCENARIO:SEED,...` drives exactly those roads: the same per-road results as the
+    draw they came from, in the draw's order, and a Markdown line that repeats the command."""
+    import json
+
+    from pilotnet.cli import main
+
+    kw = dict(road_m=150.0, progress=False)
+    drawn = random_roads(Constant(0.05), roads=2, draw_seed=3, announce=lambda t: None, **kw)
+    given = ",".join(f"{n}:{s}" for n, s in zip(drawn.scenarios, drawn.seeds, strict=True))
+    out = tmp_path / "roads.json"
+    md = tmp_path / "roads.md"
+    args = ["evaluate", "--closed-loop", "--roads", given, "--road-m", "150", "--workers", "1"]
+    # The shipped model, not the constant: compare it with its own draw below.
+    assert main([*args, "--quiet", "--json", str(out), "--markdown", str(md)]) == 0
+    res = json.loads(out.read_text())["closed_loop"]
+    assert [(r["scenario"], r["seed"]) for r in res["per_road"]] == list(
+        zip(drawn.scenarios, drawn.seeds, strict=True)
+    )
+    assert f"`--roads {given}`" in md.read_text() and "Random draw" not in md.read_text()
+    pairs = list(zip(drawn.scenarios, drawn.seeds, strict=True))
+    named = simdrives.named_roads(Constant(0.05), pairs, **kw)
+    assert named.per_road == drawn.per_road and named.interventions == drawn.interventions > 0
+
+
+@pytest.mark.parametrize(
+    "spec, says",
+    [
+        ("nowhere:12", "'nowhere:12': expected SCENARIO:SEED"),
+        ("grass-edge:-3", "'grass-edge:-3': expected SCENARIO:SEED"),
+        ("grass-edge", "'grass-edge': expected SCENARIO:SEED"),
+    ],
+)
+def test_a_bad_road_is_a_one_line_error(capsys, spec, says):
+    from pilotnet.cli import main
+
+    try:
+        rc = main(["evaluate", "--closed-loop", "--roads", spec])
+    except SystemExit as e:  # argparse's usage errors
+        rc = e.code
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert rc not in (0, None) and len(err) == 1 and says in err[0], err
+
+
+def test_roads_with_random_roads_is_a_one_line_error(capsys):
+    from pilotnet.cli import main
+
+    assert (
+        main(["evaluate", "--closed-loop", "--random-roads", "2", "--roads", "grass-edge:1"]) != 0
+    )
+    assert "--roads goes with --closed-loop, instead of --random-roads" in capsys.readouterr().err
