@@ -305,8 +305,11 @@ def _init_path(name: str | None) -> str:
 def _sha256(path: str) -> str:
     import hashlib
 
+    digest = hashlib.sha256()
     with open(path, "rb") as f:
-        return hashlib.file_digest(f, "sha256").hexdigest()
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def _same_file(a: Path, b: Path) -> bool:

@@ -200,9 +200,17 @@ def fold_output_scale(model: PilotNet, factor: float) -> PilotNet:
     return model
 
 
+def in_memory_format(model: PilotNet, fmt: torch.memory_format) -> PilotNet:
+    """`model` with its conv weights laid out in `fmt` in place (`Module.to(memory_format=)`)."""
+    for p in model.parameters():
+        if p.dim() == 4:  # (out, in, kh, kw) conv kernels
+            p.data = p.data.contiguous(memory_format=fmt)
+    return model
+
+
 def exported(model: PilotNet, scale: float) -> PilotNet:
     """A copy of a model in training units that predicts 1/r in 1/m, in eval mode."""
-    out = copy.deepcopy(model).to(memory_format=torch.contiguous_format)  # files hold NCHW
+    out = in_memory_format(copy.deepcopy(model), torch.contiguous_format)  # files hold NCHW
     return fold_output_scale(out, 1.0 / scale).eval()
 
 
@@ -320,7 +328,7 @@ def _start(
     torch.manual_seed(cfg.seed)
     model = PilotNet(model_config)
     if cfg.channels_last:
-        model = model.to(memory_format=torch.channels_last)  # before the optimizer sees it
+        in_memory_format(model, torch.channels_last)  # before the optimizer sees it
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     prov = {"train_samples": len(train_set), "val_samples": len(val_set), **(provenance or {})}
     run = _Run(model, opt, cfg, out, roi, prov)
