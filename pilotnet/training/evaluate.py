@@ -343,6 +343,23 @@ def spread_markdown(c: dict) -> list[str]:
                 f"{e.get('lighting')} ({e.get('sun_elevation_deg')} deg) |"
             )
         lines.append("")
+    if sp.get("weakest_response"):
+        lines += [
+            "Where the model steers back least for a lateral offset (+-0.8 m at 9 places of each "
+            "road; 1/m of curvature per m of offset, left +; the share is the model's slope over "
+            "the 2 s return label's, 1 as the driver, 0 or less: nothing pulls the car back):",
+            "",
+            "| weakest response: scenario | seed | lighting | markings | model | label | share "
+            "| interventions |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for r in sp["weakest_response"]:
+            lines.append(
+                f"| {r['scenario']} | {r['seed']} | {r['lighting']} | {r['markings']} | "
+                f"{r['offset_response']:+.4f} | {r['label_response']:+.4f} | {r['share']:.2f} | "
+                f"{r['interventions']} |"
+            )
+        lines.append("")
     return lines
 
 

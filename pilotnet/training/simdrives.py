@@ -212,6 +212,43 @@ def drive_world(
     return DriveLog(offsets, steering, sim.interventions, sim.t, sim.distance, events)
 
 
+@torch.no_grad()
+def offset_response(
+    model: nn.Module, world, camera, roi: Roi, offset_m: float = 0.8, places: int = 9
+) -> dict:
+    """How the model's steering answers a lateral offset on this road, beside the driver's.
+
+    At `places` places spread over the road the car is put `offset_m` left and right of the
+    lane centre, heading along the road; the slope of the model's steering between the two
+    views (1/m of curvature per m of offset, left +) is compared with the 2 s return label's,
+    -6 / L^2. A model that keeps the lane steers back with about the label's slope; near 0 or
+    positive, nothing pulls it back and small errors add up to an intervention.
+    """
+    from pilotnet.sim.render import Renderer
+
+    renderer = Renderer(world, camera)
+    device = next(model.parameters()).device
+    s_all = np.linspace(START_S + 30.0, world.length - END_MARGIN_M - 10.0, places)
+    v = float(world.speed_mps)
+    slopes, labels = [], []
+    for s_k in s_all:
+        views = [
+            renderer.render(world.pose(float(s_k), d, 0.0), float(s_k), labels=False).image
+            for d in (-offset_m, offset_m)
+        ]
+        at_right, at_left = (
+            float(model(model_input(model, im, roi).to(device))[0, 0]) for im in views
+        )
+        slopes.append((at_left - at_right) / (2 * offset_m))
+        kappa = float(world.centreline.curvature_at(float(s_k)))
+        labels.append((lane_label(kappa, offset_m, 0.0, v) - lane_label(kappa, -offset_m, 0.0, v))
+                      / (2 * offset_m))  # fmt: skip
+    return {
+        "offset_response": float(np.median(slopes)),
+        "label_response": float(np.median(labels)),
+    }
+
+
 def closed_loop(
     model: nn.Module,
     km: float = 10.0,
@@ -423,7 +460,28 @@ def road_spread(per_road: Sequence[dict]) -> dict:
         "roads_with_interventions": sum(1 for r in per_road if r["interventions"] > 0),
         "roads_below_98": sum(1 for a in autos if a < 98.0),
         "interventions": where,
+        "weakest_response": weakest_response(per_road),
     }
+
+
+def weakest_response(per_road: Sequence[dict], n: int = 5) -> list[dict]:
+    """The `n` roads where the model steers back least for a lateral offset (`offset_response`):
+    its slope as a share of the label's, lowest first (1: as the driver; 0 or less: no pull)."""
+    rows = [
+        {
+            "scenario": r["scenario"],
+            "seed": r["seed"],
+            "lighting": r.get("lighting"),
+            "markings": r.get("markings"),
+            "interventions": r["interventions"],
+            "offset_response": r["offset_response"],
+            "label_response": r["label_response"],
+            "share": r["offset_response"] / r["label_response"],
+        }
+        for r in per_road
+        if "offset_response" in r and r.get("label_response")
+    ]
+    return sorted(rows, key=lambda r: r["share"])[:n]
 
 
 _WORKER: dict = {}  # the model a worker process drives with (inherited by fork)
@@ -439,6 +497,7 @@ def _road_job(job: tuple[str, int, float, float]) -> tuple[dict, np.ndarray]:
     scenario, seed, road_m, fps = job
     world = make_world(scenario, seed, road_m)
     log = drive_world(model, world, Camera(), roi, math.inf, fps)
+    response = offset_response(model, world, Camera(), roi)
     off = np.abs(np.asarray(log.offsets, np.float32))
     entry = {
         "scenario": scenario,
@@ -449,6 +508,7 @@ def _road_job(job: tuple[str, int, float, float]) -> tuple[dict, np.ndarray]:
         "autonomy": autonomy(log.interventions, log.elapsed_s) if log.elapsed_s > 0 else math.nan,
         "max_abs_offset_m": float(off.max()) if len(off) else math.nan,
         **road_layout(world),
+        **response,
         "events": log.events,
     }
     return entry, off

@@ -11,7 +11,7 @@ pytest.importorskip("pilotnet.sim.render")
 from app_helpers import Constant  # noqa: E402
 
 from pilotnet.training import simdrives  # noqa: E402
-from pilotnet.training.evaluate import results_markdown  # noqa: E402
+from pilotnet.training.evaluate import results_markdown, spread_markdown  # noqa: E402
 from pilotnet.training.simdrives import (  # noqa: E402
     RANDOM_SEED_MIN,
     draw_seeds,
@@ -186,3 +186,50 @@ def test_roads_with_random_roads_is_a_one_line_error(capsys):
         main(["evaluate", "--closed-loop", "--random-roads", "2", "--roads", "grass-edge:1"]) != 0
     )
     assert "--roads goes with --closed-loop, instead of --random-roads" in capsys.readouterr().err
+
+
+def test_a_constant_model_has_no_offset_response_and_the_label_is_minus_6_over_l_squared():
+    """A model that ignores the image does not steer back at all (slope 0); the driver's label
+    slope is -6 / L^2 with L = 2 s of driving (hand-computed for 10 m/s: -0.015 1/m per m)."""
+    import numpy as np
+
+    from pilotnet.sim.camera import Camera
+    from pilotnet.sim.road import Centreline
+    from pilotnet.sim.world import Lighting, RoadStyle, World
+
+    w = World(
+        Centreline.from_curvature(np.zeros(1601), 0.25), RoadStyle(), Lighting(), speed_mps=10.0
+    )
+    r = simdrives.offset_response(
+        Constant(0.01), w, Camera(width=96, height=54), Camera().default_roi()
+    )
+    assert r["offset_response"] == 0.0
+    assert r["label_response"] == pytest.approx(-6 / 20.0**2)
+
+
+def test_the_shipped_model_steers_back_on_a_marked_road_about_as_the_driver_does():
+    """On an unseen marked road the shipped model's slope has the label's sign and size."""
+    from pilotnet.model.checkpoint import SHIPPED_MODEL, load_checkpoint
+    from pilotnet.sim.camera import Camera
+    from pilotnet.sim.scenarios import make_world
+
+    if not SHIPPED_MODEL.exists():
+        pytest.skip("shipped model missing")
+    ck = load_checkpoint(SHIPPED_MODEL)
+    w = make_world("marked-lanes-cars-crosswalk", 1003, 400.0)
+    r = simdrives.offset_response(ck.model, w, Camera(), ck.roi, places=3)
+    assert r["label_response"] < 0
+    assert 0.5 < r["offset_response"] / r["label_response"] < 2.0, r
+
+
+def test_the_weakest_responses_come_first_with_their_share_of_the_label():
+    roads = [
+        {"scenario": "a", "seed": 1, "interventions": 0, "offset_response": -0.012, "label_response": -0.012},
+        {"scenario": "b", "seed": 2, "interventions": 5, "offset_response": 0.006, "label_response": -0.012},
+        {"scenario": "c", "seed": 3, "interventions": 1, "offset_response": -0.003, "label_response": -0.012},
+    ]  # fmt: skip
+    rows = simdrives.weakest_response(roads, n=2)
+    assert [(r["seed"], r["share"]) for r in rows] == [(2, -0.5), (3, 0.25)]
+    spread = road_spread([{**r, "elapsed_s": 100.0} for r in roads])
+    md = "\n".join(spread_markdown({"spread": spread, "roads": 3}))
+    assert "| b | 2 | None | None | +0.0060 | -0.0120 | -0.50 | 5 |" in md
