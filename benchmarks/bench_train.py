@@ -1,14 +1,15 @@
 """Cost of a training step per C allocator setting and conv memory layout, in one run.
 
 Trains the shipped recipe's step (batch 64, mirror, colour jitter, activation penalty) for a few
-hundred steps on random frames, once per setting, each in a fresh process (the allocator setting
-is process-wide and cannot be undone), and prints a Markdown table: milliseconds per step (wall
+hundred steps on random frames, each run in a fresh process (the allocator setting is
+process-wide and cannot be undone), the settings in turn --repeats times, and prints a Markdown
+table of the medians: milliseconds per step (wall
 and CPU), the share of that CPU spent in the kernel, minor page faults per step, the peak memory
 and the ratio to glibc's defaults. Runs of one memory layout must end with the same weights (the
 allocator moves memory, never a number); channels-last (NHWC) differs from NCHW only by float
 rounding, and the script prints the largest weight difference between the two.
 
-    python benchmarks/bench_train.py [--steps 300] [--samples 6000]
+    python benchmarks/bench_train.py [--steps 300] [--samples 6000] [--repeats 2]
 """
 
 from __future__ import annotations
@@ -75,10 +76,20 @@ def run_one(trim: int | None, channels_last: bool, steps: int, samples: int, dum
     }
 
 
+def _median_row(runs: list[dict]) -> dict:
+    """The median of each number over a setting's runs; every run must end with one weights hash."""
+    import statistics
+
+    weights = {r["weights"] for r in runs}
+    row = {k: statistics.median(r[k] for r in runs) for k in runs[0] if k != "weights"}
+    return {**row, "weights": weights.pop() if len(weights) == 1 else "differ between runs"}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--samples", type=int, default=6000)
+    ap.add_argument("--repeats", type=int, default=2, help="runs of each setting (medians shown)")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--dump", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -87,20 +98,33 @@ def main() -> None:
         trim = None if trim_s == "none" else int(trim_s)
         print(json.dumps(run_one(trim, layout == "nhwc", args.steps, args.samples, args.dump)))
         return
-    rows, dumps = {}, {}
+    runs: dict[str, list[dict]] = {name: [] for name in SETTINGS}
+    dumps = {}
     tmp = tempfile.TemporaryDirectory()
-    for k, (name, (trim, channels_last)) in enumerate(SETTINGS.items()):
-        cmd = [sys.executable, __file__, "--steps", str(args.steps), "--samples", str(args.samples)]
-        dumps[name] = f"{tmp.name}/{k}.npz"
-        child = f"{'none' if trim is None else trim},{'nhwc' if channels_last else 'nchw'}"
-        out = subprocess.run(
-            [*cmd, "--child", child, "--dump", dumps[name]],
-            check=True, capture_output=True, text=True,
-        )  # fmt: skip
-        rows[name] = json.loads(out.stdout.strip().splitlines()[-1])
+    # Round-robin over the settings, --repeats times: this machine's speed drifts by tens of
+    # percent within minutes, and a setting measured only after the others would carry that.
+    for _ in range(args.repeats):
+        for k, (name, (trim, channels_last)) in enumerate(SETTINGS.items()):
+            cmd = [
+                sys.executable,
+                __file__,
+                "--steps",
+                str(args.steps),
+                "--samples",
+                str(args.samples),
+            ]
+            dumps[name] = f"{tmp.name}/{k}.npz"
+            child = f"{'none' if trim is None else trim},{'nhwc' if channels_last else 'nchw'}"
+            out = subprocess.run(
+                [*cmd, "--child", child, "--dump", dumps[name]],
+                check=True, capture_output=True, text=True,
+            )  # fmt: skip
+            runs[name].append(json.loads(out.stdout.strip().splitlines()[-1]))
+    rows = {name: _median_row(r) for name, r in runs.items()}
     base = rows["glibc defaults, NCHW"]
     print(
-        f"{args.steps} steps of 64 on {args.samples} random frames, 2 threads, one process each\n"
+        f"{args.steps} steps of 64 on {args.samples} random frames, 2 threads, one process each, "
+        f"medians of {args.repeats} round-robin runs\n"
     )
     print(
         "| allocator | ms/step wall | ms/step CPU | kernel share | page faults/step | "
