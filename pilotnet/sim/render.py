@@ -551,10 +551,7 @@ class Renderer:
         pc = pts @ self._cam_rot.T  # (N, 3) camera frame
         behind = pc[:, 2] < NEAR_M
         z = np.where(behind, 1.0, pc[:, 2])  # rows behind are clipped below, never divided here
-        uv = np.empty((len(pc), 2))
-        uv[:, 0] = cam.cx + cam.fx * pc[:, 0] / z
-        uv[:, 1] = cam.cy + cam.fy * pc[:, 1] / z - self.row0
-        fixed = _fixed_point(uv)  # (N, 1, 2)
+        fixed = _fixed_point(self._pixels(pc, z, self.row0))  # (N, 1, 2)
         out: list[np.ndarray | None] = []
         for a, b in zip([0, *ends[:-1]], ends, strict=True):
             if not behind[a:b].any():
@@ -564,11 +561,16 @@ class Renderer:
             if len(clipped) < 3:
                 out.append(None)
                 continue
-            uvc = np.empty((len(clipped), 2))
-            uvc[:, 0] = cam.cx + cam.fx * clipped[:, 0] / clipped[:, 2]
-            uvc[:, 1] = cam.cy + cam.fy * clipped[:, 1] / clipped[:, 2] - self.row0
-            out.append(_fixed_point(uvc))
+            out.append(_fixed_point(self._pixels(clipped, clipped[:, 2], self.row0)))
         return out
+
+    def _pixels(self, pc: np.ndarray, z: np.ndarray, row0: float = 0.0) -> np.ndarray:
+        """(N, 3) camera-frame points over depths z (N,) -> (N, 2) pixel coordinates, rows from row0."""
+        cam = self.camera
+        uv = np.empty((len(pc), 2))
+        uv[:, 0] = cam.cx + cam.fx * pc[:, 0] / z
+        uv[:, 1] = cam.cy + cam.fy * pc[:, 1] / z - row0
+        return uv
 
     def _draw_shadows(self, mask: np.ndarray, scene: dict | None) -> None:
         if scene is None:
@@ -636,14 +638,7 @@ class Renderer:
                         pc = _clip_near(scene["pc"][b, _FACES[f]])
                         if len(pc) < 3:
                             continue
-                        uvc = np.stack(
-                            [
-                                cam.cx + cam.fx * pc[:, 0] / pc[:, 2],
-                                cam.cy + cam.fy * pc[:, 1] / pc[:, 2],
-                            ],
-                            -1,
-                        )
-                        poly = np.round(np.clip(uvc, -1e4, 1e4) * _ONE).astype(np.int32)[:, None]
+                        poly = _fixed_point(self._pixels(pc, pc[:, 2]))
                     cv2.fillPoly(img, [poly], rgb[b][f], cv2.LINE_AA, _SHIFT)
                     if lab is not None and not box_front:
                         cv2.fillPoly(lab, [poly], label, cv2.LINE_8, _SHIFT)

@@ -228,25 +228,20 @@ def offset_response(
 
     renderer = Renderer(world, camera)
     device = next(model.parameters()).device
-    s_all = np.linspace(START_S + 30.0, world.length - END_MARGIN_M - 10.0, places)
-    v = float(world.speed_mps)
-    slopes, labels = [], []
-    for s_k in s_all:
+    slopes = []
+    for s_k in np.linspace(START_S + 30.0, world.length - END_MARGIN_M - 10.0, places).tolist():
         views = [
-            renderer.render(world.pose(float(s_k), d, 0.0), float(s_k), labels=False).image
+            renderer.render(world.pose(s_k, d, 0.0), s_k, labels=False).image
             for d in (-offset_m, offset_m)
         ]
-        at_right, at_left = (
-            float(model(model_input(model, im, roi).to(device))[0, 0]) for im in views
-        )
+        at_right, at_left = model(model_input(model, views, roi).to(device))[:, 0].tolist()
         slopes.append((at_left - at_right) / (2 * offset_m))
-        kappa = float(world.centreline.curvature_at(float(s_k)))
-        labels.append((lane_label(kappa, offset_m, 0.0, v) - lane_label(kappa, -offset_m, 0.0, v))
-                      / (2 * offset_m))  # fmt: skip
-    return {
-        "offset_response": float(np.median(slopes)),
-        "label_response": float(np.median(labels)),
-    }
+    # The label is linear in the offset: its slope is the same at every place, whatever the curve.
+    v = float(world.speed_mps)
+    label = (lane_label(0.0, offset_m, 0.0, v) - lane_label(0.0, -offset_m, 0.0, v)) / (
+        2 * offset_m
+    )
+    return {"offset_response": float(np.median(slopes)), "label_response": label}
 
 
 def closed_loop(

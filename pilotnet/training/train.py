@@ -489,8 +489,9 @@ def _restore(path: Path, model: PilotNet, opt: torch.optim.Optimizer, cfg: Train
     if "optimizer" not in extra or "step" not in extra:
         raise CheckpointError(f"{path}: has no training state to resume from")
     saved = extra.get("train_config", {})
-    checked = ("batch_size", "seed", "lr", "steps", "mirror", "label_scale", "shuffle_labels")
-    for key in (*checked, "init_from"):
+    for key in (
+        "batch_size", "seed", "lr", "steps", "mirror", "label_scale", "shuffle_labels", "init_from"
+    ):  # fmt: skip
         if key in saved and saved[key] != getattr(cfg, key):
             raise CheckpointError(
                 f"{path}: was trained with {key}={saved[key]!r}, not {getattr(cfg, key)!r}; "
