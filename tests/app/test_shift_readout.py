@@ -81,10 +81,11 @@ def test_sliders_and_dilation_follow_the_rois_pixel_width(tmp_path, viser_tab):
     session.start()
     w = session.widgets
     try:
-        # The three sliders are set one after another from the server's thread: wait for all.
+        # The three sliders, then the dilation, are set one after another from the server's
+        # thread: wait for the last of them.
         wait_for(
-            lambda: (w.c1.max, w.c2.max, w.whole.min) == (64, 64, -64),
-            what="the sliders to follow the 320-px frame",
+            lambda: (w.c1.max, w.c2.max, w.whole.min, w.dilation.value) == (64, 64, -64, 48),
+            what="the sliders and the dilation to follow the 320-px frame",
         )
         assert (w.c1.min, w.c2.max, w.whole.min) == (-64, 64, -64)
         assert w.dilation.value == 48 and session.snapshot().dilation_px == 48
